@@ -1,0 +1,41 @@
+# Every target creates .venv on first use, so on a fresh machine `make demo`
+# and `make test` are the whole set-up.
+PY ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed
+WS ?= workspaces/paper
+
+.PHONY: venv test test-fast lint format demo bench clean
+
+$(STAMP): pyproject.toml
+	test -d $(VENV) || $(PY) -m venv $(VENV)
+	$(BIN)/pip install -q --upgrade pip
+	$(BIN)/pip install -q -e '.[dev]'
+	touch $(STAMP)
+
+venv: $(STAMP)
+
+test: $(STAMP)
+	$(BIN)/ruff check vismem tests benchmarks
+	$(BIN)/python -m pytest -q
+
+test-fast: $(STAMP)
+	$(BIN)/python -m pytest -q -m "not slow"
+
+lint: $(STAMP)
+	$(BIN)/ruff check vismem tests benchmarks
+	$(BIN)/ruff format --check vismem tests benchmarks
+
+format: $(STAMP)
+	$(BIN)/ruff format vismem tests benchmarks
+	$(BIN)/ruff check --fix vismem tests benchmarks
+
+demo: $(STAMP)
+	bash scripts/demo.sh $(WS)
+
+bench: $(STAMP)
+	$(BIN)/python benchmarks/run_all.py
+
+clean:
+	rm -rf $(VENV) .pytest_cache

@@ -1,0 +1,3 @@
+from vismem.cli.main import main
+
+main()

@@ -1,0 +1,191 @@
+"""Typed option objects loaded from YAML, in the style of COLMAP's option structs.
+
+Every option is a field of a frozen dataclass declared with :func:`option`,
+which carries a one-line doc, a unit and an allowed range. :func:`from_mapping`
+builds such a dataclass from plain data (parsed YAML) and rejects unknown keys,
+wrong types and out-of-range values with a :class:`~vismem.errors.ConfigError`
+that names the dotted key path (``servo.c_free_margin_px``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import types
+import typing
+from collections.abc import Mapping
+from typing import Any, Literal, get_args, get_origin, get_type_hints
+
+from vismem.errors import ConfigError
+
+
+def option(
+    default: Any = dataclasses.MISSING,
+    *,
+    doc: str,
+    unit: str = "",
+    min: float | None = None,  # noqa: A002 - reads well at the call site
+    max: float | None = None,  # noqa: A002
+    default_factory: Any = dataclasses.MISSING,
+) -> Any:
+    """A documented dataclass field: ``x: float = option(1.0, doc="...", unit="m", min=0)``."""
+    meta = {"doc": doc, "unit": unit, "min": min, "max": max}
+    if default_factory is not dataclasses.MISSING:
+        return dataclasses.field(default_factory=default_factory, metadata=meta)
+    if isinstance(default, list | dict):
+        value = default
+        return dataclasses.field(default_factory=lambda: type(value)(value), metadata=meta)
+    return dataclasses.field(default=default, metadata=meta)
+
+
+def _type_name(tp: Any) -> str:
+    origin = get_origin(tp)
+    if origin is Literal:
+        return " | ".join(repr(a) for a in get_args(tp))
+    if origin in (typing.Union, types.UnionType):
+        return " or ".join(_type_name(a) for a in get_args(tp))
+    if origin in (tuple, list):
+        args = get_args(tp)
+        if origin is tuple and args and args[-1] is not Ellipsis:
+            return f"a list of {len(args)} values ({', '.join(_type_name(a) for a in args)})"
+        inner = _type_name(args[0]) if args else "values"
+        return f"a list of {inner}"
+    if tp is type(None):
+        return "null"
+    if dataclasses.is_dataclass(tp):
+        return "a mapping"
+    return getattr(tp, "__name__", str(tp))
+
+
+def _convert(tp: Any, value: Any, where: str) -> Any:
+    origin = get_origin(tp)
+    if origin in (typing.Union, types.UnionType):
+        args = get_args(tp)
+        if value is None and type(None) in args:
+            return None
+        errors = []
+        for a in args:
+            if a is type(None):
+                continue
+            try:
+                return _convert(a, value, where)
+            except ConfigError as e:
+                errors.append(e)
+        raise ConfigError(f"{where}: expected {_type_name(tp)}, got {value!r}.")
+    if origin is Literal:
+        if value not in get_args(tp):
+            raise ConfigError(f"{where}: expected one of {_type_name(tp)}, got {value!r}.")
+        return value
+    if dataclasses.is_dataclass(tp):
+        return from_mapping(tp, value, where)
+    if origin in (tuple, list):
+        if not isinstance(value, list | tuple):
+            raise ConfigError(f"{where}: expected {_type_name(tp)}, got {value!r}.")
+        args = get_args(tp)
+        if origin is tuple and args and args[-1] is not Ellipsis:
+            if len(value) != len(args):
+                raise ConfigError(
+                    f"{where}: expected {_type_name(tp)}, got {len(value)} values: {value!r}."
+                )
+            return tuple(
+                _convert(a, v, f"{where}[{i}]")
+                for i, (a, v) in enumerate(zip(args, value, strict=True))
+            )
+        inner = args[0] if args else Any
+        out = [_convert(inner, v, f"{where}[{i}]") for i, v in enumerate(value)]
+        return tuple(out) if origin is tuple else out
+    if tp is Any:
+        return value
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{where}: expected true or false, got {value!r}.")
+        return value
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{where}: expected an integer, got {value!r}.")
+        return value
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise ConfigError(f"{where}: expected a number, got {value!r}.")
+        return float(value)
+    if tp is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{where}: expected a string, got {value!r}.")
+        return value
+    if isinstance(tp, type) and not isinstance(value, tp):
+        raise ConfigError(f"{where}: expected {_type_name(tp)}, got {value!r}.")
+    return value
+
+
+def _check_range(f: dataclasses.Field, value: Any, where: str) -> None:
+    lo, hi = f.metadata.get("min"), f.metadata.get("max")
+    values = value if isinstance(value, tuple | list) else (value,)
+    for v in values:
+        if not isinstance(v, int | float) or isinstance(v, bool):
+            continue
+        if lo is not None and v < lo:
+            raise ConfigError(f"{where}: {v!r} is below the minimum {lo} ({f.metadata['doc']}).")
+        if hi is not None and v > hi:
+            raise ConfigError(f"{where}: {v!r} is above the maximum {hi} ({f.metadata['doc']}).")
+
+
+def from_mapping(cls: type, data: Any, where: str = "") -> Any:
+    """Build the frozen dataclass ``cls`` from ``data``; unknown keys are errors."""
+    label = where or "config"
+    if data is None:
+        data = {}
+    if not isinstance(data, Mapping):
+        raise ConfigError(f"{label}: expected a mapping of keys, got {data!r}.")
+    hints = get_type_hints(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    unknown = sorted(set(data) - set(fields))
+    if unknown:
+        key = f"{where}.{unknown[0]}" if where else str(unknown[0])
+        raise ConfigError(
+            f"{key}: unknown key. Known keys of {label}: {', '.join(sorted(fields))}."
+        )
+    kwargs = {}
+    for name, value in data.items():
+        path = f"{where}.{name}" if where else name
+        converted = _convert(hints[name], value, path)
+        _check_range(fields[name], converted, path)
+        kwargs[name] = converted
+    try:
+        obj = cls(**kwargs)
+    except TypeError as e:  # a required field is missing
+        raise ConfigError(f"{label}: {e}.") from None
+    validate = getattr(obj, "validate", None)
+    if callable(validate):
+        validate(where)
+    return obj
+
+
+def to_plain(obj: Any) -> Any:
+    """The plain-data (YAML-ready) form of an option object."""
+    if dataclasses.is_dataclass(obj):
+        return {f.name: to_plain(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
+    if isinstance(obj, tuple | list):
+        return [to_plain(v) for v in obj]
+    return obj
+
+
+def describe(cls: type, prefix: str = "") -> list[tuple[str, str, str, str]]:
+    """(dotted key, default, unit, doc) for every option of ``cls``, for the README."""
+    rows = []
+    hints = get_type_hints(cls)
+    for f in dataclasses.fields(cls):
+        key = f"{prefix}{f.name}"
+        tp = hints[f.name]
+        if dataclasses.is_dataclass(tp):
+            rows.append((key, "", "", f.metadata.get("doc", "")))
+            rows.extend(describe(tp, key + "."))
+            continue
+        if f.default is not dataclasses.MISSING:
+            default = f.default
+        elif f.default_factory is not dataclasses.MISSING:
+            default = f.default_factory()
+        else:
+            default = "(required)"
+        rows.append(
+            (key, repr(to_plain(default)), f.metadata.get("unit", ""), f.metadata.get("doc", ""))
+        )
+    return rows
