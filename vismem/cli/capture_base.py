@@ -44,7 +44,7 @@ def command(
         float | None,
         typer.Option(
             "--fov-deg",
-            help="Horizontal field of view for K when no --intrinsics (default 60, with a warning).",
+            help="Horizontal field of view for K without --intrinsics (default 60, warned).",
             min=1.0,
             max=179.0,
         ),

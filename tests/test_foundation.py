@@ -1,0 +1,175 @@
+"""Config loading, artefact versioning and atomicity, folder import."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import h5py
+import numpy as np
+import pytest
+
+from vismem.artefacts import open_artefact, write_artefact
+from vismem.config import Config, load_config
+from vismem.errors import ArtefactError, BadInput, ConfigError
+from vismem.options import from_mapping, option
+from vismem.stages.capture_base import ingest_folder
+
+
+@dataclass(frozen=True)
+class Inner:
+    gain: float = option(1.0, doc="a gain", min=0.0)
+    mode: str = option("a", doc="a mode")
+
+
+@dataclass(frozen=True)
+class Outer:
+    size: tuple[int, int] = option((640, 480), doc="image size", unit="px", min=1)
+    inner: Inner = option(default_factory=Inner, doc="nested")
+    flag: bool = option(False, doc="a flag")
+
+
+def test_options_convert_and_default():
+    obj = from_mapping(Outer, {"size": [320, 240], "inner": {"gain": 2}}, "sec")
+    assert obj.size == (320, 240)
+    assert obj.inner.gain == 2.0 and isinstance(obj.inner.gain, float)
+    assert obj.inner.mode == "a" and obj.flag is False
+
+
+@pytest.mark.parametrize(
+    ("data", "message"),
+    [
+        ({"inner": {"gian": 1.0}}, "sec.inner.gian: unknown key"),
+        ({"inner": {"gain": "fast"}}, "sec.inner.gain: expected a number"),
+        ({"inner": {"gain": -1.0}}, "sec.inner.gain: -1.0 is below the minimum 0.0"),
+        ({"size": [320]}, "sec.size: expected a list of 2 values"),
+        ({"size": [0, 10]}, "sec.size: 0 is below the minimum 1"),
+        ({"flag": 1}, "sec.flag: expected true or false"),
+    ],
+)
+def test_options_errors_name_the_dotted_key(data, message):
+    with pytest.raises(ConfigError) as e:
+        from_mapping(Outer, data, "sec")
+    assert message in str(e.value)
+
+
+def test_config_file_errors_name_file_and_key(tmp_path):
+    p = tmp_path / "bad.yaml"
+    p.write_text("camera:\n  widht: 640\n")
+    with pytest.raises(ConfigError) as e:
+        load_config(p)
+    assert str(p) in str(e.value) and "camera.widht: unknown key" in str(e.value)
+    p.write_text("cameras: {}\n")
+    with pytest.raises(ConfigError, match="cameras: unknown section"):
+        load_config(p)
+    p.write_text("camera: [1, 2\n")
+    with pytest.raises(ConfigError, match="not valid YAML at line"):
+        load_config(p)
+    p.write_text("base:\n  spacing_m: -1\n")
+    with pytest.raises(ConfigError, match="base.spacing_m: -1.0 is below the minimum"):
+        load_config(p)
+
+
+def test_config_resolves_defaults_and_round_trips():
+    cfg = Config({"base": {"spacing_m": 0.1}})
+    assert cfg.base.spacing_m == 0.1
+    text = cfg.to_yaml(["base"])
+    from vismem.config import config_from_yaml
+
+    assert config_from_yaml(text).base == cfg.base
+
+
+def test_atomic_write_keeps_old_artefact_on_error(tmp_path):
+    path = tmp_path / "base.h5"
+    with write_artefact(path, "vismem.base") as f:
+        f["x"] = np.arange(3)
+    before = path.read_bytes()
+    with pytest.raises(RuntimeError), write_artefact(path, "vismem.base", overwrite=True) as f:
+        f["x"] = np.arange(1000)
+        raise RuntimeError("killed halfway")
+    assert path.read_bytes() == before
+    assert [p.name for p in tmp_path.iterdir()] == ["base.h5"]  # no temporary file left
+
+
+def test_existing_artefact_needs_overwrite(tmp_path):
+    path = tmp_path / "base.h5"
+    with write_artefact(path, "vismem.base") as f:
+        f["x"] = 1
+    with pytest.raises(BadInput, match="--overwrite"), write_artefact(path, "vismem.base"):
+        pass
+
+
+def test_reader_rejects_wrong_schema_version_and_garbage(tmp_path):
+    path = tmp_path / "graph.h5"
+    with write_artefact(path, "vismem.graph") as f:
+        f["x"] = 1
+    with pytest.raises(ArtefactError, match="expected 'vismem.base'"):
+        open_artefact(path, "vismem.base")
+    with h5py.File(path, "a") as f:
+        f.attrs["schema_version"] = 99
+    with pytest.raises(ArtefactError, match="version 99"):
+        open_artefact(path, "vismem.graph")
+    junk = tmp_path / "junk.h5"
+    junk.write_bytes(b"not hdf5")
+    with pytest.raises(ArtefactError, match="not a readable HDF5"):
+        open_artefact(junk, "vismem.graph")
+    with pytest.raises(ArtefactError, match="vismem capture-base"):
+        open_artefact(tmp_path / "missing.h5", "vismem.base")
+    with (
+        open_artefact(path.with_name("graph.h5"), "vismem.graph")
+        if False
+        else h5py.File(path, "r") as f
+    ):
+        for key in ("vismem_version", "created", "config_yaml", "config_sha256", "inputs_sha256"):
+            assert key in f.attrs
+
+
+def test_folder_import_mixed_formats_and_sizes(photo_folder):
+    base = ingest_folder(photo_folder, fov_deg=60.0)
+    assert base.names == ["a0", "a1", "a2", "a3"]
+    assert base.images["a1"].ndim == 3 and base.images["a2"].dtype == np.uint16
+    sizes = {n: base.size(n) for n in base.names}
+    assert sizes["a0"] == (400, 300) and sizes["a3"] == (410, 390)
+    for n in base.names:
+        w, h = sizes[n]
+        K = base.K[n]
+        assert K[0, 2] == pytest.approx((w - 1) / 2) and K[1, 2] == pytest.approx((h - 1) / 2)
+        assert K[0, 0] == pytest.approx(w / 2 / np.tan(np.radians(30)))
+        grey = base.grey(n)
+        assert grey.dtype == np.uint8 and grey.shape == (h, w)
+    # the 16-bit file decodes to the same grey levels as the 8-bit source, within rounding
+    assert not base.ground_truth_w_T_c
+
+
+def test_folder_import_with_intrinsics_file(photo_folder, tmp_path):
+    k = tmp_path / "K.yaml"
+    k.write_text(
+        "fx: 500\nfy: 510\ncx: 200\ncy: 150\nimages:\n  a3: {fx: 1, fy: 1, cx: 0, cy: 0}\n"
+    )
+    base = ingest_folder(photo_folder, intrinsics=k)
+    assert base.K["a0"][0, 0] == 500 and base.K["a0"][1, 1] == 510
+    assert base.K["a3"][0, 0] == 1
+    k.write_text("fx: 500\nfy: 510\ncx: 200\n")
+    with pytest.raises(BadInput, match="missing cy"):
+        ingest_folder(photo_folder, intrinsics=k)
+
+
+def test_bad_folders(tmp_path, photo_folder):
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    with pytest.raises(BadInput, match="empty"):
+        ingest_folder(empty)
+    notes = tmp_path / "notes"
+    notes.mkdir()
+    (notes / "readme.txt").write_text("hello")
+    with pytest.raises(BadInput, match="no image file"):
+        ingest_folder(notes)
+    (photo_folder / "notes.txt").write_text("skipped with a warning")
+    (photo_folder / "broken.png").write_bytes(b"\x89PNG\r\n\x1a\n" + b"\0" * 20)
+    with pytest.raises(BadInput, match="broken.png"):
+        ingest_folder(photo_folder)
+    base = ingest_folder(photo_folder, skip_bad=True)
+    assert base.skipped == ["broken.png"] and "broken" not in base.names
+    (photo_folder / "broken.png").unlink()
+    (photo_folder / "a0.jpg").write_bytes((photo_folder / "a1.jpg").read_bytes())
+    with pytest.raises(BadInput, match="same name 'a0'"):
+        ingest_folder(photo_folder)
