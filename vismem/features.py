@@ -89,7 +89,7 @@ class FeatureConfig:
         0.04, doc="paper: Harris det − k·trace² constant", min=0, max=0.25
     )
     paper_quality_level: float = option(
-        0.001,
+        1e-4,
         doc="paper: keep corners whose response exceeds this fraction of the best",
         min=0,
         max=1,
@@ -191,21 +191,24 @@ def extract(image: np.ndarray, cfg: FeatureConfig | None = None) -> Features:
 # --- OpenCV detectors ---------------------------------------------------------------------
 
 
-def _sorted_keypoints(kps, limit: int) -> list:
-    """Strongest first, ties broken by position/size/angle: OpenCV's order can vary with threads."""
-    if not kps:
-        return []
-    arr = np.array([(-k.response, k.pt[0], k.pt[1], k.size, k.angle, k.octave) for k in kps])
-    order = np.lexsort(arr.T[::-1])
-    return [kps[i] for i in order[:limit]]
+def _keypoint_table(kps) -> tuple[np.ndarray, np.ndarray]:
+    """(N, 6) float64 table (response, u, v, size, angle°, octave) and the canonical order:
+    strongest first, ties broken by position, size, angle (OpenCV's order can vary with
+    threads)."""
+    T = np.array([(k.response, *k.pt, k.size, k.angle, k.octave) for k in kps], np.float64)
+    order = np.lexsort((T[:, 5], T[:, 4], T[:, 3], T[:, 2], T[:, 1], -T[:, 0]))
+    return T, order
 
 
-def _from_cv(kps, desc: np.ndarray, kind: str) -> Features:
-    uv = np.array([k.pt for k in kps], np.float32).reshape(-1, 2)
-    scales = np.array([k.size for k in kps], np.float32)
-    ori = np.deg2rad(np.array([k.angle for k in kps], np.float32)).astype(np.float32)
-    resp = np.array([k.response for k in kps], np.float32)
-    return Features(uv, desc, scales, ori, resp, kind)
+def _from_table(T: np.ndarray, desc: np.ndarray, kind: str) -> Features:
+    return Features(
+        keypoints_uv=T[:, 1:3].astype(np.float32),
+        descriptors=desc,
+        scales=T[:, 3].astype(np.float32),
+        orientations=np.deg2rad(T[:, 4]).astype(np.float32),
+        responses=T[:, 0].astype(np.float32),
+        kind=kind,
+    )
 
 
 def _extract_sift(grey: np.ndarray, cfg: FeatureConfig) -> Features:
@@ -216,19 +219,20 @@ def _extract_sift(grey: np.ndarray, cfg: FeatureConfig) -> Features:
         edgeThreshold=cfg.sift_edge_threshold,
         sigma=cfg.sift_sigma,
     )
-    kps = _sorted_keypoints(list(sift.detect(grey, None)), cfg.max_features)
-    if not kps:
-        return empty_features(cfg)
-    kps, desc = sift.compute(grey, kps)
+    # one pass over the pyramid (detect then compute would build it twice); keypoints are
+    # then put in a canonical order, since OpenCV's order can vary with threads
+    kps, desc = sift.detectAndCompute(grey, None)
     if desc is None or not kps:
         return empty_features(cfg)
-    desc = desc.astype(np.float32)
+    T, order = _keypoint_table(kps)
+    order = order[: cfg.max_features]
+    desc = desc[order].astype(np.float32)
     if cfg.root_sift:
         desc /= np.maximum(desc.sum(axis=1, keepdims=True), 1e-12)
         np.sqrt(desc, out=desc)
     else:
         desc /= np.maximum(np.linalg.norm(desc, axis=1, keepdims=True), 1e-12)
-    return _from_cv(list(kps), desc, "sift")
+    return _from_table(T[order], desc, "sift")
 
 
 def _extract_orb(grey: np.ndarray, cfg: FeatureConfig) -> Features:
@@ -239,13 +243,15 @@ def _extract_orb(grey: np.ndarray, cfg: FeatureConfig) -> Features:
         nlevels=cfg.orb_levels,
         fastThreshold=cfg.orb_fast_threshold,
     )
-    kps = _sorted_keypoints(list(orb.detect(grey, None)), cfg.max_features)
+    kps = orb.detect(grey, None)
     if not kps:
         return empty_features(cfg)
-    kps, desc = orb.compute(grey, kps)
+    _, order = _keypoint_table(kps)
+    kps, desc = orb.compute(grey, [kps[i] for i in order[: cfg.max_features]])
     if desc is None or not kps:
         return empty_features(cfg)
-    return _from_cv(list(kps), np.ascontiguousarray(desc, np.uint8), "orb")
+    T, _ = _keypoint_table(kps)  # compute() may drop points near the border: keep its order
+    return _from_table(T, np.ascontiguousarray(desc, np.uint8), "orb")
 
 
 # --- the paper's detector and descriptor --------------------------------------------------
@@ -253,7 +259,7 @@ def _extract_orb(grey: np.ndarray, cfg: FeatureConfig) -> Features:
 #: std of each signed-root invariant over Harris points of natural photographs (grey levels
 #: in [0, 1]); see the module docstring and ``tests/test_features.py``.
 _PAPER_COMPONENT_STD = np.array(
-    [0.0838, 0.0652, 0.0491, 0.0637, 0.0681, 0.0658, 0.0609, 0.0665], np.float32
+    [0.0414, 0.0515, 0.0927, 0.0432, 0.0447, 0.0398, 0.0383, 0.0444], np.float32
 )
 #: grey-level degree of each invariant, for the signed root
 _PAPER_DEGREE = np.array([2, 3, 1, 2, 4, 4, 4, 4], np.float32)
@@ -382,7 +388,6 @@ def _extract_paper(grey: np.ndarray, cfg: FeatureConfig) -> Features:
             jets[j] = (local_jet(pyr.level(o), sigmas[j] / 2**o), o)
         return jets[j]
 
-    h, w = img.shape
     cands = []  # (response, level, u, v)
     for lvl in range(n_det):
         J, o = jet(lvl)
@@ -410,10 +415,10 @@ def _extract_paper(grey: np.ndarray, cfg: FeatureConfig) -> Features:
         # sub-pixel peak by a separable quadratic fit
         rl, rr = R[vv, uu - 1], R[vv, uu + 1]
         ru, rd = R[vv - 1, uu], R[vv + 1, uu]
-        du = np.clip(0.5 * (rl - rr) / np.maximum(rl - 2 * r0 + rr, 1e-20) * -1, -0.5, 0.5)
-        dv = np.clip(0.5 * (ru - rd) / np.maximum(ru - 2 * r0 + rd, 1e-20) * -1, -0.5, 0.5)
-        du = np.where(rl - 2 * r0 + rr < 0, -0.5 * (rr - rl) / (rl - 2 * r0 + rr - 1e-30), 0)
-        dv = np.where(ru - 2 * r0 + rd < 0, -0.5 * (rd - ru) / (ru - 2 * r0 + rd - 1e-30), 0)
+        cu, cv_ = rl - 2 * r0 + rr, ru - 2 * r0 + rd
+        with np.errstate(divide="ignore", invalid="ignore"):
+            du = np.where(cu < 0, 0.5 * (rl - rr) / cu, 0.0)
+            dv = np.where(cv_ < 0, 0.5 * (ru - rd) / cv_, 0.0)
         du, dv = np.clip(du, -0.5, 0.5), np.clip(dv, -0.5, 0.5)
         f = 2.0**o
         u = (uu + du + 0.5) * f - 0.5
@@ -442,7 +447,6 @@ def _extract_paper(grey: np.ndarray, cfg: FeatureConfig) -> Features:
             if m == 0:
                 ori[sel] = np.arctan2(S[2], S[1])
     desc /= np.maximum(np.linalg.norm(desc, axis=1, keepdims=True), 1e-12)
-    del h, w
     return Features(
         keypoints_uv=C[:, 2:4].astype(np.float32),
         descriptors=desc,
