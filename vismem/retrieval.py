@@ -1,0 +1,237 @@
+"""Content-based image retrieval by k-NN voting (paper §II-B).
+
+"Each request descriptor gives a vote to the k nearest descriptors from the
+base (euclidean distance is used). The images having the most votes are the
+nearest images." Taken literally: a query descriptor casts k votes, one for
+each of its k nearest base descriptors, and each vote goes to that
+descriptor's image; an image's score is the number of votes it received (so a
+query descriptor whose k neighbours all lie in one image gives that image k
+votes). ``one_vote_per_image: true`` counts each query descriptor at most once
+per image instead. Ranking: most votes first, ties broken by image name.
+
+Search is exact by default (FAISS ``IndexFlatL2``, or ``IndexBinaryFlat`` with
+Hamming distance for binary descriptors); ``ivf`` and ``hnsw`` are the
+approximate structures for large bases (10⁶ descriptors), whose recall against
+exact search the benchmark reports.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from typing import Literal
+
+import faiss
+import numpy as np
+
+from vismem.errors import BadInput
+from vismem.options import option
+
+
+@dataclass(frozen=True)
+class IndexConfig:
+    """The k-NN voting retrieval index over every base descriptor."""
+
+    kind: Literal["exact", "ivf", "hnsw"] = option(
+        "exact", doc="nearest-neighbour search: exact (default), ivf or hnsw (approximate)"
+    )
+    k_votes: int = option(5, doc="each query descriptor votes for its k nearest base descriptors",
+                          min=1, max=1024)  # fmt: skip
+    one_vote_per_image: bool = option(
+        False, doc="count a query descriptor at most once per image (the paper counts k votes)"
+    )
+    ivf_nlist: int = option(
+        0, doc="ivf: number of inverted lists; 0 = 4·√(descriptors), at most 65536", min=0
+    )
+    ivf_nprobe: int = option(16, doc="ivf: lists visited per query", min=1)
+    hnsw_m: int = option(32, doc="hnsw: graph degree M", min=4, max=256)
+    hnsw_ef_construction: int = option(80, doc="hnsw: efConstruction", min=8)
+    hnsw_ef_search: int = option(128, doc="hnsw: efSearch (higher: better recall, slower)", min=1)
+    threads: int = option(
+        0, doc="FAISS threads for search; 0 = every core (hnsw builds on one, reproducibly)", min=0
+    )
+    seed: int = option(1234, doc="seed of the ivf k-means training")
+
+
+def set_threads(n: int) -> None:
+    """Fix FAISS's OpenMP thread count (0: every core)."""
+    faiss.omp_set_num_threads(n if n > 0 else max(1, os.cpu_count() or 1))
+
+
+@dataclass
+class VoteIndex:
+    """Every base descriptor with its image id, and the search structure over them."""
+
+    #: (N, D) float32, or (N, bytes) uint8 for binary descriptors
+    descriptors: np.ndarray
+    #: (N,) int32 image id of each descriptor (index into ``names``)
+    image_ids: np.ndarray
+    #: image names, by id
+    names: list[str]
+    cfg: IndexConfig
+    _index: object = None
+
+    @property
+    def is_binary(self) -> bool:
+        return self.descriptors.dtype == np.uint8
+
+    def __len__(self) -> int:
+        return int(self.descriptors.shape[0])
+
+    # -- construction ----------------------------------------------------------------------
+
+    @classmethod
+    def build(
+        cls, descriptors: list[np.ndarray], names: list[str], cfg: IndexConfig | None = None
+    ) -> VoteIndex:
+        """An index over ``descriptors[i]`` (the descriptors of image ``names[i]``)."""
+        cfg = cfg or IndexConfig()
+        if len(descriptors) != len(names):
+            raise ValueError("one descriptor array per image name")
+        dims = {d.shape[1] for d in descriptors if d.ndim == 2 and d.shape[0]}
+        dtypes = {np.asarray(d).dtype for d in descriptors if d.shape[0]}
+        if len(dims) > 1 or len(dtypes) > 1:
+            raise BadInput("the base's images have descriptors of different kinds or sizes.")
+        dim = dims.pop() if dims else (descriptors[0].shape[1] if descriptors else 128)
+        dtype = dtypes.pop() if dtypes else np.dtype(np.float32)
+        dtype = np.uint8 if dtype == np.uint8 else np.float32
+        X = (
+            np.concatenate([np.asarray(d, dtype).reshape(-1, dim) for d in descriptors])
+            if descriptors
+            else np.zeros((0, dim), dtype)
+        )
+        ids = np.concatenate(
+            [np.full(d.shape[0], i, np.int32) for i, d in enumerate(descriptors)]
+            or [np.zeros(0, np.int32)]
+        )
+        out = cls(np.ascontiguousarray(X), ids, list(names), cfg)
+        out._index = out._make_index()
+        return out
+
+    def _nlist(self) -> int:
+        n = len(self)
+        nlist = self.cfg.ivf_nlist or int(min(65536, max(1, 4 * np.sqrt(n))))
+        return max(1, min(nlist, n // 39 if n >= 39 else 1))
+
+    def _make_index(self):
+        X, cfg = self.descriptors, self.cfg
+        d = X.shape[1]
+        if self.is_binary:
+            bits = d * 8
+            if cfg.kind == "exact" or len(self) < 1000:
+                index = faiss.IndexBinaryFlat(bits)
+            elif cfg.kind == "ivf":
+                index = faiss.IndexBinaryIVF(faiss.IndexBinaryFlat(bits), bits, self._nlist())
+                index.cp.seed = cfg.seed
+                index.train(X)
+                index.nprobe = cfg.ivf_nprobe
+            else:
+                index = faiss.IndexBinaryHNSW(bits, cfg.hnsw_m)
+                index.hnsw.efConstruction = cfg.hnsw_ef_construction
+                index.hnsw.efSearch = cfg.hnsw_ef_search
+            self._add(index, X)
+            return index
+        if cfg.kind == "exact" or len(self) < 1000:
+            index = faiss.IndexFlatL2(d)
+        elif cfg.kind == "ivf":
+            index = faiss.IndexIVFFlat(faiss.IndexFlatL2(d), d, self._nlist())
+            index.cp.seed = cfg.seed
+            index.train(X)
+            index.nprobe = cfg.ivf_nprobe
+        else:
+            index = faiss.IndexHNSWFlat(d, cfg.hnsw_m)
+            index.hnsw.efConstruction = cfg.hnsw_ef_construction
+            index.hnsw.efSearch = cfg.hnsw_ef_search
+        self._add(index, X)
+        return index
+
+    def _add(self, index, X: np.ndarray) -> None:
+        # HNSW's graph depends on the insertion interleaving of threads: build on one
+        if self.cfg.kind == "hnsw":
+            set_threads(1)
+        else:
+            set_threads(self.cfg.threads)
+        try:
+            if X.shape[0]:
+                index.add(X)
+        finally:
+            set_threads(self.cfg.threads)
+
+    # -- queries ---------------------------------------------------------------------------
+
+    def search(self, descriptors: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+        """k nearest base descriptors of each query: (distances, base indices; −1 = none)."""
+        Q = np.ascontiguousarray(descriptors, np.uint8 if self.is_binary else np.float32)
+        if Q.ndim != 2 or Q.shape[1] != self.descriptors.shape[1]:
+            raise BadInput(
+                f"query descriptors of shape {Q.shape} do not fit an index of "
+                f"{self.descriptors.shape[1]}-wide descriptors: extract them with the same "
+                "features config as the base."
+            )
+        if Q.shape[0] == 0 or len(self) == 0:
+            return np.zeros((Q.shape[0], k), np.float32), np.full((Q.shape[0], k), -1, np.int64)
+        set_threads(self.cfg.threads)
+        D, I = self._index.search(Q, k)
+        return D, I
+
+    def votes(self, descriptors: np.ndarray, k: int | None = None) -> np.ndarray:
+        """(n_images,) int64 votes of the query descriptors."""
+        k = k or self.cfg.k_votes
+        _, I = self.search(descriptors, k)
+        valid = I >= 0
+        img = np.where(valid, self.image_ids[np.clip(I, 0, max(len(self) - 1, 0))], -1)
+        if self.cfg.one_vote_per_image and img.size:
+            s = np.sort(img, axis=1)
+            keep = np.ones_like(s, bool)
+            keep[:, 1:] = s[:, 1:] != s[:, :-1]
+            img = np.where(keep, s, -1)
+        img = img[img >= 0]
+        return np.bincount(img, minlength=len(self.names)).astype(np.int64)
+
+    def query(
+        self, descriptors: np.ndarray, k: int | None = None, top: int | None = None
+    ) -> list[tuple[int, int]]:
+        """Images ranked by votes: [(image id, votes), ...], most votes first, ties by name.
+
+        Images with no vote are left out; ``top`` keeps the first ``top``.
+        """
+        v = self.votes(descriptors, k)
+        ids = np.nonzero(v > 0)[0]
+        names = np.array(self.names, dtype=object)
+        order = sorted(ids.tolist(), key=lambda i: (-int(v[i]), names[i]))
+        if top is not None:
+            order = order[:top]
+        return [(int(i), int(v[i])) for i in order]
+
+    # -- storage ---------------------------------------------------------------------------
+
+    def to_arrays(self) -> dict[str, np.ndarray]:
+        """Plain arrays for HDF5: descriptors, image ids, and the serialised FAISS structure
+        for approximate indexes (exact ones are rebuilt on load, which is as fast as reading)."""
+        out = {"descriptors": self.descriptors, "image_ids": self.image_ids}
+        if self.cfg.kind != "exact" and len(self) >= 1000:
+            ser = faiss.serialize_index_binary if self.is_binary else faiss.serialize_index
+            out["faiss_index"] = np.asarray(ser(self._index), np.uint8)
+        return out
+
+    @classmethod
+    def from_arrays(
+        cls, arrays: dict[str, np.ndarray], names: list[str], cfg: IndexConfig
+    ) -> VoteIndex:
+        """Rebuild an index from :meth:`to_arrays`' output."""
+        X = np.ascontiguousarray(arrays["descriptors"])
+        ids = np.asarray(arrays["image_ids"], np.int32)
+        if ids.shape[0] != X.shape[0] or (ids.size and int(ids.max()) >= len(names)):
+            raise BadInput("the index's image ids do not match its descriptors or image names.")
+        out = cls(X, ids, list(names), cfg)
+        blob = arrays.get("faiss_index")
+        if blob is not None and np.asarray(blob).size:
+            de = faiss.deserialize_index_binary if out.is_binary else faiss.deserialize_index
+            out._index = de(np.asarray(blob, np.uint8))
+            if cfg.kind == "ivf":
+                out._index.nprobe = cfg.ivf_nprobe
+            elif cfg.kind == "hnsw":
+                out._index.hnsw.efSearch = cfg.hnsw_ef_search
+        else:
+            out._index = out._make_index()
+        return out
