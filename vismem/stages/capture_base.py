@@ -91,7 +91,7 @@ def scene_yaml(config: Config) -> str:
 
 def render_views(config: Config, views: list[tuple[str, np.ndarray]], seed: int) -> ImageBase:
     """Render ``views`` of the config's scene with its camera (noise seeded by ``seed``)."""
-    from vismem.sim.camera import intrinsics
+    from vismem.sim.camera import K as intrinsics
     from vismem.sim.render import Renderer
     from vismem.sim.scene import Scene
 

@@ -1,0 +1,482 @@
+"""Stage ``plan-path`` (paper §II-B, §II-C, §III-A): link the initial and desired images to
+the image graph and extract the image path ψ0 … ψN with everything the controller needs.
+
+1. retrieve the top-k base images of each request image (the index's k-NN vote);
+2. robustly match each request image with its candidates (build-graph's matcher and
+   edge rule) and join it to the graph through those that pass;
+3. Dijkstra over weights 1 / inliers from ψ0 = initial to ψN = desired;
+4. for each consecutive pair, the matching set M_i and ``i_G_{i+1}`` re-estimated on
+   its inliers; point identities across the path; ``0_H_k`` for every k.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import networkx as nx
+import numpy as np
+
+from vismem.artefacts import check_writable, write_artefact
+from vismem.config import Config, config_from_yaml
+from vismem.errors import BadInput, ConfigError, TaskFailed
+from vismem.geometry import apply_homography, euclidean_from_pixel
+from vismem.log import logger
+from vismem.options import option
+from vismem.path import ImagePath, PathImage, PathPair
+from vismem.path_io import write_path
+from vismem.sim.views import ViewSpec
+from vismem.workspace import Workspace
+
+
+@dataclass(frozen=True)
+class PlanConfig:
+    """How request images are joined to the graph."""
+
+    top_k: int = option(
+        5, doc="base images retrieved for each request image and matched robustly", min=1
+    )
+    rotate_images: tuple[str, ...] = option(
+        (),
+        doc="experiment B: 'INDEX:DEGREES' replaces path image INDEX (1 … N-1) by its "
+        "in-plane rotation about the principal point, points and homographies alike",
+    )
+    seed: int = option(0, doc="seed of the robust estimation (and of simulated request images)")
+
+    def rotations(self, where: str = "plan.rotate_images") -> dict[int, float]:
+        out = {}
+        for k, item in enumerate(self.rotate_images):
+            try:
+                index, angle = item.split(":")
+                out[int(index)] = float(angle)
+            except ValueError:
+                raise ConfigError(
+                    f"{where}[{k}]: expected 'INDEX:DEGREES' such as '1:180', got {item!r}."
+                ) from None
+        return out
+
+    def validate(self, where: str) -> None:
+        self.rotations(f"{where}.rotate_images")
+
+
+@dataclass(frozen=True)
+class TaskConfig:
+    """The simulated task: the camera poses of the initial and desired images."""
+
+    name: str = option("paper", doc="task name: the path is written to paths/<name>.h5")
+    initial: ViewSpec = option(
+        default_factory=lambda: ViewSpec(xyz=(-0.24, 0.14, 0.30), yaw_deg=0.0),
+        doc="initial camera view (its image is ψ0)",
+    )
+    desired: ViewSpec = option(
+        default_factory=lambda: ViewSpec(xyz=(0.24, 0.14, 0.30), yaw_deg=0.0),
+        doc="desired camera view (its image is ψN)",
+    )
+
+
+@dataclass
+class RequestImage:
+    name: str
+    image: np.ndarray  # grey uint8
+    K: np.ndarray
+    source: str
+    w_T_c: np.ndarray | None = None  # ground truth, simulated requests only
+
+
+# --- request images ----------------------------------------------------------------------------
+
+
+def simulated_requests(config: Config, base_scene_yaml: str) -> tuple[RequestImage, RequestImage]:
+    """Render the task's initial and desired images in the base's world."""
+    from vismem.sim.render import Renderer
+    from vismem.sim.scene import Scene
+
+    if not base_scene_yaml:
+        raise BadInput(
+            "the workspace's base.h5 was read from a folder of real images, so there is no "
+            "simulated scene to render the task in: pass --initial IMG --desired IMG instead."
+        )
+    world = config_from_yaml(base_scene_yaml)
+    renderer = Renderer(Scene.from_config(world.scene), world.camera)
+    rng = np.random.default_rng(config.plan.seed + 7919)
+    out = []
+    for label, view in (("initial", config.task.initial), ("desired", config.task.desired)):
+        w_T_c = view.w_T_c()
+        out.append(
+            RequestImage(label, renderer.render(w_T_c, rng=rng), world.camera.K, "sim", w_T_c)
+        )
+    return out[0], out[1]
+
+
+def file_request(
+    label: str, path: Path, intrinsics: Path | None, fov_deg: float | None
+) -> RequestImage:
+    from vismem.imageio import read_image, to_grey_u8
+    from vismem.stages.capture_base import K_from_fov, read_intrinsics_file
+
+    image = to_grey_u8(read_image(path))
+    h, w = image.shape
+    if intrinsics is not None:
+        K_file = read_intrinsics_file(intrinsics)
+        K = K_file["images"].get(Path(path).stem, K_file["default"])
+        if K is None:
+            raise BadInput(f"{intrinsics}: no intrinsics for {Path(path).stem!r}.")
+    else:
+        if fov_deg is None:
+            logger.warning(
+                "%s: no --intrinsics, assuming a 60 degree horizontal field of view", path
+            )
+        K = K_from_fov(w, h, fov_deg or 60.0)
+    return RequestImage(label, image, K, str(path))
+
+
+# --- joining the graph ---------------------------------------------------------------------------
+
+
+def _unique_matches(idx: np.ndarray) -> np.ndarray:
+    """Keep each keypoint at most once on each side (the first, i.e. the best, match)."""
+    idx = np.asarray(idx, np.int64).reshape(-1, 2)
+    _, first_a = np.unique(idx[:, 0], return_index=True)
+    idx = idx[np.sort(first_a)]
+    _, first_b = np.unique(idx[:, 1], return_index=True)
+    return idx[np.sort(first_b)]
+
+
+def refine_pair(uv_a: np.ndarray, uv_b: np.ndarray) -> tuple[np.ndarray, float]:
+    """Least-squares ``a_G_b`` on inliers and its RMS transfer error in pixels."""
+    G, _ = cv2.findHomography(uv_b.astype(np.float64), uv_a.astype(np.float64), 0)
+    if G is None:
+        raise TaskFailed("a pair of the path has a degenerate homography on its inliers.")
+    G = G / G[2, 2]
+    err = float(np.sqrt(np.mean(np.sum((apply_homography(G, uv_b) - uv_a) ** 2, axis=1))))
+    return G, err
+
+
+def rotation_about(K: np.ndarray, angle_deg: float) -> np.ndarray:
+    """Pixel map rotating an image by ``angle_deg`` about its principal point."""
+    cx, cy = K[0, 2], K[1, 2]
+    c, s = math.cos(math.radians(angle_deg)), math.sin(math.radians(angle_deg))
+    T = np.array([[1, 0, cx], [0, 1, cy], [0, 0, 1.0]])
+    R = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
+    return T @ R @ np.linalg.inv(T)
+
+
+def camera_rotation_for_image_rotation(K: np.ndarray, angle_deg: float) -> np.ndarray:
+    """The camera motion ``c_T_c'`` whose image is the in-plane rotation by ``angle_deg``.
+
+    Rotating the image by θ about the principal point is (for square pixels) the
+    camera turning by −θ about its optical axis.
+    """
+    a = -math.radians(angle_deg)
+    T = np.eye(4)
+    T[:2, :2] = [[math.cos(a), -math.sin(a)], [math.sin(a), math.cos(a)]]
+    return T
+
+
+def apply_rotations(
+    path: ImagePath, keypoint_ids: list[np.ndarray], rotations: dict[int, float], gt
+) -> None:
+    """Experiment B: replace path images by their in-plane rotations, consistently."""
+    for i, angle in sorted(rotations.items()):
+        if not 1 <= i <= path.N - 1:
+            raise BadInput(
+                f"--rotate-image {i}:{angle:g}: only intermediate images 1 … {path.N - 1} of "
+                f"this path of {path.N + 1} images can be rotated."
+            )
+        im = path.images[i]
+        A = rotation_about(im.K, angle)
+        w, h = im.size
+        im.image = cv2.warpAffine(
+            im.image, A[:2], (w, h), flags=cv2.INTER_LINEAR, borderValue=int(np.median(im.image))
+        )
+        uv = apply_homography(A, im.points_uv)
+        inside = (uv[:, 0] >= 0) & (uv[:, 0] <= w - 1) & (uv[:, 1] >= 0) & (uv[:, 1] <= h - 1)
+        im.points_uv = uv
+        A_inv = np.linalg.inv(A)
+        prev, nxt = path.pairs[i - 1], path.pairs[i]
+        prev.i_G_ip1 = prev.i_G_ip1 @ A_inv
+        nxt.i_G_ip1 = A @ nxt.i_G_ip1
+        for pair in (prev, nxt):
+            pair.i_G_ip1 /= pair.i_G_ip1[2, 2]
+        prev.i_H_ip1 = euclidean_from_pixel(prev.i_G_ip1, path.images[i - 1].K, im.K)
+        nxt.i_H_ip1 = euclidean_from_pixel(nxt.i_G_ip1, im.K, path.images[i + 1].K)
+        if not inside.all():  # corners cut by the rotation: drop the points that left
+            keep = np.flatnonzero(inside)
+            remap = -np.ones(len(inside), np.int64)
+            remap[keep] = np.arange(len(keep))
+            im.points_uv, im.point_ids = im.points_uv[keep], im.point_ids[keep]
+            keypoint_ids[i] = keypoint_ids[i][keep]
+            ok = inside[prev.idx_ip1]
+            prev.idx_i, prev.idx_ip1 = prev.idx_i[ok], remap[prev.idx_ip1[ok]]
+            ok = inside[nxt.idx_i]
+            nxt.idx_i, nxt.idx_ip1 = remap[nxt.idx_i[ok]], nxt.idx_ip1[ok]
+        if gt is not None:
+            gt[i] = gt[i] @ camera_rotation_for_image_rotation(im.K, angle)
+        path.meta.setdefault("rotated", {})[str(i)] = angle
+
+
+def assemble_path(
+    names: list[str],
+    images: list[np.ndarray],
+    Ks: list[np.ndarray],
+    keypoints: list[np.ndarray],
+    matches: list[np.ndarray],
+) -> tuple[ImagePath, list[np.ndarray]]:
+    """Build the path from the keypoints of each image and the matches of each pair.
+
+    ``matches[i]`` is (M, 2) keypoint indices (in image i, in image i+1). A point of
+    ψ_i matched in M_{i-1} and in M_i is one 3D point P_j: identities follow chains
+    of matches, so equal ``point_ids`` in two path images are the same scene point.
+    """
+    n = len(names)
+    matches = [_unique_matches(m) for m in matches]
+    # I_i: the keypoints of image i used by M_{i-1} or M_i, in keypoint order
+    used = []
+    for i in range(n):
+        ids = []
+        if i > 0:
+            ids.append(matches[i - 1][:, 1])
+        if i < n - 1:
+            ids.append(matches[i][:, 0])
+        used.append(np.unique(np.concatenate(ids)) if ids else np.zeros(0, np.int64))
+    local = [{int(k): j for j, k in enumerate(u)} for u in used]
+    # chains of matches give the 3D point identities, left to right
+    point_ids = [np.full(len(u), -1, np.int64) for u in used]
+    next_id = 0
+    for i in range(n):
+        for j in range(len(used[i])):
+            if point_ids[i][j] < 0:
+                point_ids[i][j] = next_id
+                next_id += 1
+        if i < n - 1:
+            for a, b in matches[i]:
+                point_ids[i + 1][local[i + 1][int(b)]] = point_ids[i][local[i][int(a)]]
+    path_images = [
+        PathImage(
+            name=names[i],
+            image=images[i],
+            K=np.asarray(Ks[i], float),
+            points_uv=np.asarray(keypoints[i], float)[used[i]].reshape(-1, 2),
+            point_ids=point_ids[i],
+        )
+        for i in range(n)
+    ]
+    pairs = []
+    for i in range(n - 1):
+        idx_i = np.array([local[i][int(a)] for a in matches[i][:, 0]], np.int64)
+        idx_ip1 = np.array([local[i + 1][int(b)] for b in matches[i][:, 1]], np.int64)
+        uv_a = path_images[i].points_uv[idx_i]
+        uv_b = path_images[i + 1].points_uv[idx_ip1]
+        G, err = refine_pair(uv_a, uv_b)
+        pairs.append(
+            PathPair(
+                idx_i=idx_i,
+                idx_ip1=idx_ip1,
+                i_G_ip1=G,
+                i_H_ip1=euclidean_from_pixel(G, path_images[i].K, path_images[i + 1].K),
+                reprojection_error_px=err,
+            )
+        )
+    return ImagePath(path_images, pairs), used
+
+
+def composition_error_px(path: ImagePath, w_T_c: np.ndarray) -> dict[str, float]:
+    """Evaluation only: ψN's points predicted into ψ0 by composed homographies vs the truth."""
+    from vismem.sim.camera import plane_homography
+
+    zero, last = path.images[0], path.images[-1]
+    true_G = plane_homography(zero.K, w_T_c[0], last.K, w_T_c[-1])
+    pred = apply_homography(path.i_G_k(0, path.N), last.points_uv)
+    truth = apply_homography(true_G, last.points_uv)
+    err = np.linalg.norm(pred - truth, axis=1)
+    return {
+        "median": float(np.median(err)),
+        "p95": float(np.percentile(err, 95)),
+        "max": float(err.max()),
+    }
+
+
+def _no_path_message(G: nx.Graph, init_links: list, des_links: list) -> str:
+    if not init_links and not des_links:
+        return (
+            "no image path: neither the initial nor the desired image matched any of its "
+            "retrieved base images under the edge rule."
+        )
+    if not init_links:
+        return (
+            "no image path: the initial image matched none of its retrieved base images "
+            "under the edge rule (is it a view of the base's scene?)."
+        )
+    if not des_links:
+        return (
+            "no image path: the desired image matched none of its retrieved base images "
+            "under the edge rule (is it a view of the base's scene?)."
+        )
+    a = nx.node_connected_component(G, "initial")
+    b = nx.node_connected_component(G, "desired")
+    return (
+        "no image path: both request images matched the base, but they lie in different "
+        f"components of the graph (the initial image's has {len(a) - 1} base images, the "
+        f"desired image's {len(b) - 1}); add base images that overlap both regions."
+    )
+
+
+def run(
+    config: Config,
+    workspace: Path,
+    *,
+    initial: Path | None = None,
+    desired: Path | None = None,
+    intrinsics: Path | None = None,
+    fov_deg: float | None = None,
+    task: str | None = None,
+    overwrite: bool = False,
+) -> Path:
+    """Plan the image path of a task into ``workspace/paths/<task>.h5`` and return its path."""
+    from vismem.base import read_base
+    from vismem.stages import build_graph as bg
+    from vismem.stages import index as idx_stage
+
+    ws = Workspace(workspace)
+    rotations = config.plan.rotations()
+    if (initial is None) != (desired is None):
+        raise BadInput("give both --initial IMG and --desired IMG, or neither (simulated task).")
+    simulated = initial is None
+    if task is None:
+        task = config.task.name if simulated else "task"
+    if not task or "/" in task:
+        raise BadInput(f"--task {task!r}: expected a plain name for paths/<task>.h5.")
+    out = ws.path(task)
+    check_writable(out, overwrite)
+
+    base = read_base(ws.base)
+    features = bg.read_features(ws.features)
+    graph = bg.read_graph(ws.graph)
+    index = idx_stage.load_index(ws.index)
+    feature_cfg, match_cfg = features.config, graph.match_config
+
+    if simulated:
+        req_init, req_des = simulated_requests(config, base.scene_yaml)
+    else:
+        req_init = file_request("initial", initial, intrinsics, fov_deg)
+        req_des = file_request("desired", desired, intrinsics, fov_deg)
+
+    from vismem.features import extract
+    from vismem.matching import match_pair
+
+    G = nx.Graph()
+    G.add_nodes_from(graph.names)
+    for e in graph.edges:
+        G.add_edge(graph.names[e.i], graph.names[e.j], weight=1.0 / e.inliers)
+    links: dict[str, dict[str, np.ndarray]] = {}
+    neighbours: dict[str, list[str]] = {}
+    req_features = {}
+    for req in (req_init, req_des):
+        f_req = extract(req.image, feature_cfg)
+        req_features[req.name] = f_req
+        ranked = index.query(f_req.descriptors, top=config.plan.top_k)
+        neighbours[req.name] = [graph.names[i] for i, _ in ranked]
+        links[req.name] = {}
+        G.add_node(req.name)
+        for rank, (img_id, _votes) in enumerate(ranked):
+            name = graph.names[img_id]
+            pm = match_pair(
+                f_req,
+                features.by_name[name],
+                req.image.shape[::-1],
+                base.size(name),
+                match_cfg,
+                seed=config.plan.seed + rank,
+            )
+            if pm.accepted:
+                links[req.name][name] = pm.inliers_idx
+                G.add_edge(req.name, name, weight=1.0 / len(pm.inliers_idx))
+    init_links, des_links = list(links["initial"]), list(links["desired"])
+    summary = {
+        "stage": "plan-path",
+        "task": task,
+        "initial_neighbours": neighbours["initial"],
+        "desired_neighbours": neighbours["desired"],
+    }
+    try:
+        names = nx.dijkstra_path(G, "initial", "desired", weight="weight")
+    except nx.NetworkXNoPath:
+        raise TaskFailed(_no_path_message(G, init_links, des_links), summary) from None
+    cost = float(nx.path_weight(G, names, weight="weight"))
+
+    def keypoints(name):
+        return (
+            req_features[name].keypoints_uv
+            if name in req_features
+            else (features.by_name[name].keypoints_uv)
+        )
+
+    def pair_matches(a: str, b: str) -> np.ndarray:
+        if a in links:
+            return links[a][b]
+        if b in links:
+            return links[b][a][:, ::-1]
+        return graph.inliers(a, b)
+
+    reqs = {"initial": req_init, "desired": req_des}
+    images = [reqs[n].image if n in reqs else base.grey(n) for n in names]
+    Ks = [reqs[n].K if n in reqs else base.K[n] for n in names]
+    kps = [keypoints(n) for n in names]
+    matches = [pair_matches(a, b) for a, b in zip(names[:-1], names[1:], strict=True)]
+    path, used = assemble_path(names, images, Ks, kps, matches)
+    gt = None
+    if simulated and base.ground_truth_w_T_c:
+        gt = np.stack([reqs[n].w_T_c if n in reqs else base.ground_truth_w_T_c[n] for n in names])
+    if rotations:
+        apply_rotations(path, used, rotations, gt)
+    summary.update({"path": names, "cost": cost, "hops": path.N})
+    attrs = {
+        "task": task,
+        "cost": cost,
+        "hops": path.N,
+        "initial_neighbours": neighbours["initial"],
+        "desired_neighbours": neighbours["desired"],
+        "request_sources": [req_init.source, req_des.source],
+        "rotations": {str(k): v for k, v in rotations.items()},
+    }
+    if gt is not None:
+        err = composition_error_px(path, gt)
+        attrs["composition_error_px"] = err
+        logger.info(
+            "evaluation: desired points predicted into the initial image, error median "
+            "%.2f px, p95 %.2f px",
+            err["median"],
+            err["p95"],
+        )
+    with write_artefact(
+        out,
+        "vismem.path",
+        config_yaml=config.to_yaml(["plan", "task"]) if simulated else config.to_yaml(["plan"]),
+        inputs={"base": ws.base, "features": ws.features, "graph": ws.graph, "index": ws.index},
+        overwrite=overwrite,
+    ) as f:
+        write_path(f, path, keypoint_ids=used, ground_truth_w_T_c=gt, attrs=attrs)
+    logger.info("path %s (%d images, cost %.4f) written to %s", " → ".join(names), len(names),
+                cost, out)  # fmt: skip
+    return out
+
+
+def summary(out: Path) -> dict:
+    """The ``--json`` summary of a written path."""
+    from vismem.artefacts import open_artefact, read_str_list
+
+    with open_artefact(out, "vismem.path") as f:
+        attrs = dict(f.attrs)
+        names = read_str_list(f, "names")
+    return {
+        "stage": "plan-path",
+        "task": str(attrs["task"]),
+        "path": names,
+        "cost": float(attrs["cost"]),
+        "hops": int(attrs["hops"]),
+        "initial_neighbours": json.loads(attrs["initial_neighbours"]),
+        "desired_neighbours": json.loads(attrs["desired_neighbours"]),
+    }
