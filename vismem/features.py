@@ -74,13 +74,13 @@ class FeatureConfig:
         1.5, doc="paper: finest differentiation scale of the Harris detector", unit="px", min=0.7
     )
     paper_scale_step: float = option(
-        1.41421356, doc="paper: ratio between consecutive detection and descriptor scales", min=1.05
+        1.26, doc="paper: ratio between consecutive detection and descriptor scales", min=1.05
     )
     paper_detection_scales: int = option(
-        4, doc="paper: number of Harris detection scales", min=1, max=10
+        6, doc="paper: number of Harris detection scales", min=1, max=10
     )
     paper_descriptor_scales: int = option(
-        3, doc="paper: scales per descriptor, from the detection scale up", min=1, max=6
+        4, doc="paper: scales per descriptor, from the detection scale up", min=1, max=6
     )
     paper_integration_ratio: float = option(
         2.0, doc="paper: Harris integration scale / differentiation scale", min=1.0
@@ -250,8 +250,9 @@ def _extract_orb(grey: np.ndarray, cfg: FeatureConfig) -> Features:
     kps, desc = orb.compute(grey, [kps[i] for i in order[: cfg.max_features]])
     if desc is None or not kps:
         return empty_features(cfg)
-    T, _ = _keypoint_table(kps)  # compute() may drop points near the border: keep its order
-    return _from_table(T, np.ascontiguousarray(desc, np.uint8), "orb")
+    # compute() may drop points near the border and reorder them: sort again
+    T, order = _keypoint_table(kps)
+    return _from_table(T[order], np.ascontiguousarray(desc[order], np.uint8), "orb")
 
 
 # --- the paper's detector and descriptor --------------------------------------------------
