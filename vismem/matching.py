@@ -19,16 +19,13 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
-from typing import Literal
 
-import cv2
 import faiss
 import numpy as np
 
 from vismem.features import Features
+from vismem.geometry import HomographyMethod, estimate_homography
 from vismem.options import option
-
-HomographyMethod = Literal["usac_magsac", "usac_default", "usac_accurate", "ransac", "lmeds"]
 
 
 @dataclass(frozen=True)
@@ -42,7 +39,7 @@ class MatchConfig:
         None, doc="keep only mutual nearest neighbours; null = on for orb and paper, off for sift"
     )
     homography_method: HomographyMethod = option(
-        "usac_magsac", doc="robust homography estimator (OpenCV USAC variants, RANSAC, LMedS)"
+        "usac_magsac", doc="robust homography estimator: usac_magsac, usac_default, ransac, lmeds"
     )
     ransac_threshold_px: float = option(
         3.0, doc="inlier threshold on the transfer error", unit="px", min=0.1
@@ -191,8 +188,6 @@ def match_pair(
 
     ``size_a``/``size_b`` are (width, height). Deterministic given ``seed``.
     """
-    from vismem.geometry import estimate_homography
-
     cfg = cfg or MatchConfig()
     t0 = time.perf_counter()
     empty = np.zeros((0, 2), np.int64)
@@ -227,14 +222,3 @@ def match_pair(
         if why:
             return out(G, inl, tentative, why)
     return out(G, inl, tentative, "accepted")
-
-
-def method_flag(method: str) -> int:
-    """OpenCV's flag for a :data:`HomographyMethod` name."""
-    return {
-        "usac_magsac": cv2.USAC_MAGSAC,
-        "usac_default": cv2.USAC_DEFAULT,
-        "usac_accurate": cv2.USAC_ACCURATE,
-        "ransac": cv2.RANSAC,
-        "lmeds": cv2.LMEDS,
-    }[method]
