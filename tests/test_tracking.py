@@ -1,0 +1,146 @@
+"""KLT with forward–backward check and template refinement of entering points, on renders."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from servo_fixtures import default_renderer, detect_corners, pose
+
+from vismem.geometry import apply_homography, twist_exp
+from vismem.sim.camera import plane_homography
+from vismem.tracking import (
+    KLTTracker,
+    TrackerConfig,
+    homography_jacobians,
+    local_scale,
+    refine_entering_points,
+)
+
+
+def _inside(uv, w=640, h=480, m=20):
+    return (uv[:, 0] > m) & (uv[:, 0] < w - m) & (uv[:, 1] > m) & (uv[:, 1] < h - m)
+
+
+def test_klt_tracks_rendered_motion_to_ground_truth():
+    """Frame to frame, from the true positions, along a screwing motion (~2.6 mm, 0.25°/frame)."""
+    R = default_renderer()
+    K = R.K
+    w_T_a = pose(-0.2, -0.1)
+    img_a = R.render(w_T_a)
+    uv0 = detect_corners(img_a, 300)
+    tracker = KLTTracker(TrackerConfig())
+    tracker.set_reference(img_a)
+    xi = np.array([0.0023, -0.0011, 0.0007, 0.002, -0.0015, 0.004])
+    w_T = w_T_a
+    truth = uv0
+    for _ in range(10):
+        w_T = w_T @ twist_exp(xi)
+        uv, ok = tracker.track(R.render(w_T), truth)
+        truth = apply_homography(plane_homography(K, w_T, K, w_T_a), uv0)
+        keep = ok & _inside(truth)
+        assert keep.sum() > 100 and ok.mean() > 0.8
+        err = np.linalg.norm(uv[keep] - truth[keep], axis=1)
+        assert np.median(err) < 0.1
+        assert np.percentile(err, 95) <= 0.3
+
+
+def test_reanchoring_removes_klt_drift_under_rotation():
+    """Translation-only KLT drifts under sustained rotation (per point, ∝ the angle turned);
+    aligning each point's path-image template again cancels the drift."""
+    R = default_renderer()
+    K = R.K
+    w_T_a = pose(-0.2, -0.1)
+    img_a = R.render(w_T_a)
+    uv0 = detect_corners(img_a, 300)
+    tracker = KLTTracker(TrackerConfig())
+    tracker.set_reference(img_a)
+    uv, w_T = uv0.copy(), w_T_a
+    alive = np.ones(len(uv0), bool)
+    for _ in range(25):  # 0.46° per frame about the optical axis, 11.5° in all
+        w_T = w_T @ twist_exp(np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.008]))
+        img = R.render(w_T)
+        uv, ok = tracker.track(img, uv)
+        alive &= ok
+    t_G_a = plane_homography(K, w_T, K, w_T_a)
+    truth = apply_homography(t_G_a, uv0)
+    keep = alive & _inside(truth, m=30)
+    drift = np.linalg.norm(uv[keep] - truth[keep], axis=1)
+    assert np.median(drift) > 0.4  # the failure: a drift that would reach the final pose
+    uv_r, ok_r, _ = refine_entering_points(img, uv[keep], img_a, uv0[keep], t_G_a, TrackerConfig())
+    assert ok_r.mean() > 0.95
+    err = np.linalg.norm(uv_r[ok_r] - truth[keep][ok_r], axis=1)
+    assert np.median(err) < 0.05
+    assert np.percentile(err, 95) < 0.2
+
+
+def test_forward_backward_check_rejects_occluded_points():
+    R = default_renderer()
+    img0 = R.render(pose(-0.2, -0.1))
+    uv0 = detect_corners(img0, 200)
+    img1 = R.render(pose(-0.198, -0.1))
+    img1[:, 320:] = 128  # the right half is covered by a flat occluder
+    tracker = KLTTracker(TrackerConfig(fb_threshold_px=0.5))
+    tracker.set_reference(img0)
+    _, ok = tracker.track(img1, uv0)
+    right = uv0[:, 0] > 340
+    left = uv0[:, 0] < 300
+    assert ok[left].mean() > 0.9
+    assert ok[right].mean() < 0.1
+
+
+def test_homography_jacobian_and_local_scale():
+    G = np.array([[1.2, 0.1, 5.0], [-0.05, 0.9, -3.0], [1e-4, -2e-4, 1.0]])
+    uv = np.array([[10.0, 20.0], [300.0, 200.0], [600.0, 450.0]])
+    out, J, w = homography_jacobians(G, uv)
+    np.testing.assert_allclose(out, apply_homography(G, uv))
+    h = 1e-5
+    for a in range(2):
+        d = np.zeros(2)
+        d[a] = h
+        fd = (apply_homography(G, uv + d) - apply_homography(G, uv - d)) / (2 * h)
+        np.testing.assert_allclose(J[:, :, a], fd, rtol=1e-6)
+    s, aniso = local_scale(J)
+    sv = np.linalg.svd(J, compute_uv=False)
+    np.testing.assert_allclose(s, np.sqrt(sv[:, 0] * sv[:, 1]))
+    np.testing.assert_allclose(aniso, sv[:, 1] / sv[:, 0])
+    assert np.all(w > 0)
+    # rotation about the optical axis: scale 1, isotropic
+    c, sn = np.cos(2.0), np.sin(2.0)
+    _, Jr, _ = homography_jacobians(np.array([[c, -sn, 0], [sn, c, 0], [0, 0, 1.0]]), uv)
+    s, aniso = local_scale(Jr)
+    np.testing.assert_allclose(s, 1.0)
+    np.testing.assert_allclose(aniso, 1.0)
+
+
+@pytest.mark.parametrize("yaw", [0.0, 35.0])
+def test_template_refinement_corrects_a_3px_prediction_error(yaw):
+    R = default_renderer()
+    K = R.K
+    w_T_i = pose(-0.22, -0.07)  # the path image
+    w_T_t = pose(-0.2, -0.09, 0.31, yaw_deg=yaw)  # the current view
+    img_i, img_t = R.render(w_T_i), R.render(w_T_t)
+    uv_i = detect_corners(img_i, 200)
+    t_G_i = plane_homography(K, w_T_t, K, w_T_i)
+    truth = apply_homography(t_G_i, uv_i)
+    sel = _inside(truth, m=30)
+    uv_i, truth = uv_i[sel], truth[sel]
+    ang = np.random.default_rng(3).uniform(0, 2 * np.pi, len(truth))
+    pred = truth + 3.0 * np.c_[np.cos(ang), np.sin(ang)]
+    uv, ok, score = refine_entering_points(img_t, pred, img_i, uv_i, t_G_i, TrackerConfig())
+    assert ok.mean() > 0.8
+    err = np.linalg.norm(uv[ok] - truth[ok], axis=1)
+    assert np.median(err) < 0.15
+    assert np.percentile(err, 90) < 0.3
+    assert np.all(score[ok] >= 0.8)
+
+
+def test_template_refinement_rejects_wrong_place():
+    R = default_renderer()
+    K = R.K
+    w_T_i = pose(-0.22, -0.07)
+    img_i = R.render(w_T_i)
+    img_t = np.full_like(img_i, 128)  # the point is occluded by a flat surface
+    uv_i = detect_corners(img_i, 50)
+    t_G_i = plane_homography(K, w_T_i, K, w_T_i)
+    _, ok, _ = refine_entering_points(img_t, uv_i, img_i, uv_i, t_G_i, TrackerConfig())
+    assert not ok.any()
