@@ -16,9 +16,9 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from vismem.errors import ConfigError
+from vismem.errors import BadInput, ConfigError
 from vismem.options import option
-from vismem.sim.photos import load_photo
+from vismem.sim.photos import load_photo, resolve_photo
 
 
 @dataclass(frozen=True)
@@ -84,8 +84,14 @@ class SceneConfig:
     seed: int = option(0, doc="seed of the bare plane's noise")
 
     def validate(self, where: str = "") -> None:
+        label = where or "scene"
         if not self.photos:
-            raise ConfigError(f"{where or 'scene'}.photos: at least one photo is needed.")
+            raise ConfigError(f"{label}.photos: at least one photo is needed.")
+        for i, p in enumerate(self.photos):
+            try:
+                resolve_photo(p.photo)
+            except BadInput as e:
+                raise ConfigError(f"{label}.photos[{i}].photo: {e}") from None
 
 
 def default_scene_config() -> SceneConfig:
