@@ -45,6 +45,7 @@ def test_load_photo_grey_uint8_and_errors(tmp_path):
     img = load_photo("astronaut")
     assert img.dtype == np.uint8 and img.shape == (512, 512)
     assert img.std() > 20  # a real photograph, not a blank
+    assert np.array_equal(load_photo("astronaut.png"), img)
     with pytest.raises(BadInput) as e:
         load_photo("no_such_photo")
     for name in available_photos():

@@ -64,6 +64,9 @@ def _looks_like_path(name: str) -> bool:
 
 def resolve_photo(name: str) -> Path:
     """The file behind a photo name (see :data:`PHOTOS`) or a user's image path."""
+    by_file = {f: n for n, f in PHOTOS.items()}
+    if name in by_file:  # "astronaut.png" names the bundled file too
+        name = by_file[name]
     if name in PHOTOS:
         path = photo_dir() / PHOTOS[name]
         if not path.is_file():
