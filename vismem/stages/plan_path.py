@@ -23,7 +23,7 @@ import numpy as np
 from vismem.artefacts import check_writable, write_artefact
 from vismem.config import Config, config_from_yaml
 from vismem.errors import BadInput, ConfigError, TaskFailed
-from vismem.geometry import apply_homography, euclidean_from_pixel
+from vismem.geometry import apply_homography, euclidean_from_pixel, refine_homography
 from vismem.log import logger
 from vismem.options import option
 from vismem.path import ImagePath, PathImage, PathPair
@@ -150,7 +150,8 @@ def refine_pair(uv_a: np.ndarray, uv_b: np.ndarray) -> tuple[np.ndarray, float]:
     G, _ = cv2.findHomography(uv_b.astype(np.float64), uv_a.astype(np.float64), 0)
     if G is None:
         raise TaskFailed("a pair of the path has a degenerate homography on its inliers.")
-    G = G / G[2, 2]
+    # OpenCV's least squares is algebraic; the transfer error is what the controller feels
+    G = refine_homography(uv_a, uv_b, G / G[2, 2])
     err = float(np.sqrt(np.mean(np.sum((apply_homography(G, uv_b) - uv_a) ** 2, axis=1))))
     return G, err
 
