@@ -1,0 +1,51 @@
+"""Write the report (report/index.html, figures beside it): the paper's Fig. 3-8 regenerated
+from this workspace's artefacts, the methods compared, and what was run. Prints its path."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from vismem.cli.common import DebugOpt, JsonOpt, QuietOpt, VerboseOpt, WorkspaceOpt, execute
+
+
+def command(
+    workspace: WorkspaceOpt,
+    task: Annotated[
+        str | None,
+        typer.Option(
+            "--task",
+            help="Task to report (paths/<task>.h5, runs/<task>/); default: the workspace's "
+            "only unrotated task, or the first by name.",
+        ),
+    ] = None,
+    out: Annotated[
+        Path | None,
+        typer.Option(
+            "--out",
+            help="Report folder (default WS/report); replaced as a whole, atomically.",
+            file_okay=False,
+        ),
+    ] = None,
+    rotated_task: Annotated[
+        str | None,
+        typer.Option(
+            "--rotated-task",
+            help="Experiment B's task for Fig. 8; default: <task>-rotated, else a task whose "
+            "path has rotated images and the same image names.",
+        ),
+    ] = None,
+    json_out: JsonOpt = False,
+    verbose: VerboseOpt = False,
+    quiet: QuietOpt = False,
+    debug: DebugOpt = False,
+) -> None:
+    def work() -> dict:
+        from vismem.stages import report
+
+        index = report.run(workspace, task, out, rotated_task=rotated_task)
+        return report.summary(index)
+
+    execute(work, json_out=json_out, verbose=verbose, quiet=quiet, debug=debug, result_key="report")
