@@ -84,18 +84,23 @@ def grad_uv_to_xy(grad_uv: np.ndarray, K: np.ndarray) -> np.ndarray:
 
 
 # --------------------------------------------------------------------------- solvers
-def damped_pinv(L: np.ndarray, mu: float, relative: bool = True) -> np.ndarray:
-    """(LᵀL + μ' I)⁻¹ Lᵀ, with μ' = μ · trace(LᵀL) / n_cols when ``relative``.
+def damped_pinv(
+    L: np.ndarray, mu: float, relative: bool = True, weights: np.ndarray | None = None
+) -> np.ndarray:
+    """(LᵀL + μ' W)⁻¹ Lᵀ, with μ' = μ · trace(LᵀL) / n_cols when ``relative``, W = diag(weights).
 
     The attracted points of one matching set often lie along one image border,
     where translation along x and rotation about y move them alike; the plain
     pseudo-inverse then returns huge opposing components (DESIGN.md §3,
-    "Conditioning"). Damping bounds the twist and keeps descent on V.
+    "Conditioning"). Damping bounds the twist and keeps descent on V. Unequal
+    ``weights`` (default all 1) make some components of the twist costlier
+    than others (e.g. tilting the camera), so the solution prefers the rest.
     """
     L = np.asarray(L, float)
     A = L.T @ L
     lam = mu * np.trace(A) / A.shape[0] if relative else mu
-    return np.linalg.solve(A + lam * np.eye(A.shape[0]), L.T)
+    W = np.eye(A.shape[0]) if weights is None else np.diag(np.asarray(weights, float))
+    return np.linalg.solve(A + lam * W, L.T)
 
 
 def potential_force(
@@ -105,16 +110,33 @@ def potential_force(
     eps: float,
     mu: float,
     relative: bool = True,
+    weights: np.ndarray | None = None,
 ) -> np.ndarray:
     """Scaled twist (v/d, ω) = -ε L⁺ ∇V, L = [S Q] of the points ``xy`` (n, 2), ρ = Z/d (n,).
 
-    ``mu = 0`` gives the plain (Moore–Penrose) pseudo-inverse, kept for tests.
+    ``mu = 0`` gives the plain (Moore–Penrose) pseudo-inverse, kept for tests;
+    otherwise :func:`damped_pinv` with ``weights``.
     """
     L = interaction_matrix_scaled(np.asarray(xy, float), np.asarray(rho, float))
     gvec = np.asarray(grad_xy, float).reshape(-1)
     if mu <= 0:
         return -eps * (np.linalg.pinv(L) @ gvec)
-    return -eps * (damped_pinv(L, mu, relative) @ gvec)
+    return -eps * (damped_pinv(L, mu, relative, weights) @ gvec)
+
+
+def appearance_twist(R: np.ndarray, t_over_d: np.ndarray, n: np.ndarray, gain: float) -> np.ndarray:
+    """Scaled twist that brings the view back to a path image's distance and tilt.
+
+    From the decomposition ``t_H_i = R + (t/d) nᵀ``: the plane normal in the
+    current frame is ``n_t = R n`` and the distance ratio ``d_t / d_i = 1 +
+    n_tᵀ t/d``. Since ``ḋ_t = -n_tᵀ v`` and ``ṅ_t = -ω × n_t``, the twist
+    ``v/d = λ (d_t/d_i - 1) n_t``, ``ω = λ n × n_t`` drives the ratio to 1 and
+    n_t to n (the path image's own view of the plane) exponentially.
+    """
+    n = np.asarray(n, float)
+    n_t = np.asarray(R, float) @ n
+    ratio = 1.0 + float(n_t @ np.asarray(t_over_d, float))
+    return gain * np.r_[(ratio - 1.0) * n_t, np.cross(n, n_t)]
 
 
 # --------------------------------------------------------------------------- 2.5D law

@@ -24,7 +24,7 @@ from vismem.options import option
 class TrackerConfig:
     """Pyramidal KLT and entry refinement."""
 
-    win_px: int = option(15, doc="KLT window side", unit="px", min=5, max=61)
+    win_px: int = option(11, doc="KLT window side", unit="px", min=5, max=61)
     levels: int = option(2, doc="KLT pyramid levels above the full image", min=0, max=6)
     max_iters: int = option(20, doc="KLT iterations per level", min=1, max=200)
     eps: float = option(0.01, doc="KLT convergence threshold", unit="px", min=0.0)
@@ -105,7 +105,7 @@ class KLTTracker:
             p1,
             p0.copy(),
             winSize=win,
-            maxLevel=self.cfg.levels,
+            maxLevel=0,  # started from the forward result: one level is enough
             criteria=self._crit,
             flags=cv2.OPTFLOW_USE_INITIAL_FLOW,
         )

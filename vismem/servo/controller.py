@@ -1,0 +1,827 @@
+"""The paper's controller (§III-B, ``--method potential``): one call per camera image ψt.
+
+:class:`PotentialController` sees only the live images, the image path
+(:class:`~vismem.path.ImagePath`: path images, their points with identities,
+the matching sets M_i and ``i_H_{i+1}``) and the camera intrinsics. Each
+:meth:`~PotentialController.step` runs DESIGN.md §3 steps 1–7:
+
+1. track the tracked points by KLT with a forward–backward check; re-anchor a
+   few of them per frame on their path image (translation-only KLT drifts
+   under rotation, ~0.1 px per degree turned);
+2. ``t_G_i`` for each path image: directly (robust fit) from its visible
+   points when there are ≥ N_h of them and i is near i*, otherwise composed
+   ``t_H_i = t_H_l @ l_H_i`` from the furthest directly estimated l < i (or,
+   for images behind every direct one, from the nearest l > i);
+3. predict the points not yet tracked; those inside C_free (and seen under an
+   acceptable local scale, see below) are refined by template matching on
+   their path image and join the tracked set; tracked points leaving C_free
+   are dropped; the sets V_i follow;
+4. i* = the largest i whose M_i has ≥ N_M visible points;
+5. the potential V (paper eq. 6) on the points of M_{i*} *outside* C_free
+   (predicted through ``t_H_{i*+1}``); when M_{i*} has (almost) none left
+   outside, the next sets' points are attracted too (predicted by composed
+   homographies), which removes the stall of DESIGN.md §3;
+6. the force (v/d, ω) = −ε L⁺ ∇V with L = [S Q], ρ from the decomposition of
+   ``t_H_{i*+1}`` (eq. 1) and a damped pseudo-inverse; the translation is
+   scaled by the configured plane distance d̂ (it is only known up to d);
+7. once the view is close to ψN (its predicted border overlaps the image
+   enough, or nothing is left to attract, with ≥ N_M points of ψN visible and
+   ``t_H_N`` direct) the 2.5D law F_a = −ε X_t on ``t_H_N``'s decomposition
+   (sign convention in :mod:`vismem.control`) until convergence.
+
+Visibility rule (grazing views): a point counts as visible in V_i only if the
+local scale of ``t_G_i`` at the point (sqrt |det J|) is within
+[``min_local_scale``, ``max_local_scale``] and its anisotropy (σ_min / σ_max
+of J, ≈ cos of the relative tilt) is ≥ ``min_anisotropy``: a real tracker
+cannot follow a point whose appearance is that far from its path image.
+
+Failures are statuses with a reason, never exceptions: "stall: ...",
+"lost: ...". The controller never reads simulator ground truth.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from vismem.control import (
+    appearance_twist,
+    final_law,
+    grad_uv_to_xy,
+    potential_force,
+    visibility_potential,
+)
+from vismem.errors import BadInput
+from vismem.geometry import (
+    HomographyOptions,
+    apply_homography,
+    decompose_homography,
+    estimate_homography,
+    euclidean_from_pixel,
+    pixel_to_normalised,
+    rho_ratios,
+    theta_u,
+)
+from vismem.log import logger
+from vismem.options import option
+from vismem.path import ImagePath
+from vismem.tracking import (
+    KLTTracker,
+    TrackerConfig,
+    homography_jacobians,
+    local_scale,
+    refine_entering_points,
+)
+
+H_NONE, H_DIRECT, H_COMPOSED = 0, 1, 2
+H_SOURCE_NAMES = {H_NONE: "none", H_DIRECT: "direct", H_COMPOSED: "composed"}
+
+
+def _servo_homography_defaults() -> HomographyOptions:
+    # the robust fit is the fallback when a least-squares fit leaves a point beyond the
+    # threshold; tracked points are FB-checked, so a short RANSAC is enough
+    return HomographyOptions(method="ransac", threshold_px=2.0, confidence=0.995, max_iters=200)
+
+
+@dataclass(frozen=True)
+class PotentialConfig:
+    """The visibility-potential controller (paper §III-B) and its safeguards."""
+
+    c_free_margin_px: tuple[float, float, float, float] = option(
+        (40.0, 40.0, 40.0, 40.0),
+        doc="C_free = the image minus these margins (left, right, top, bottom)",
+        unit="px",
+        min=0.0,
+    )
+    n_h: int = option(8, doc="N_h: visible points of ψ_i needed to fit t_H_i directly", min=4)
+    n_m: int = option(20, doc="N_M: visible points of M_i for it to be selectable as M_{i*}", min=4)
+    k: float = option(0.05, doc="k of g(x) = x (atan(kπx)/π + t): ramp sharpness", unit="1/px")
+    t: float = option(0.5, doc="t of g(x): 0.5 makes g a smooth ramp (0 inside, x outside)")
+    gain: float = option(
+        3e-4,
+        doc="ε of the potential force -ε L⁺ ∇V (∇V in normalised units, ≈ f per point outside)",
+        unit="1/s",
+        min=0.0,
+    )
+    damping: float = option(
+        0.05,
+        doc="μ of the damped pseudo-inverse (LᵀL + μ' I)⁻¹Lᵀ, relative: μ' = μ trace(LᵀL)/6; "
+        "0 = plain pseudo-inverse",
+        min=0.0,
+    )
+    final_gain: float = option(2.0, doc="ε of the final 2.5D law F_a = -ε X_t", unit="1/s", min=0.0)
+    final_tol_translation: float = option(
+        1e-3, doc="convergence: |t/d| of t_H_N below this (×d̂ m)", min=0.0
+    )
+    final_tol_rotation_deg: float = option(
+        0.02, doc="convergence: rotation angle of t_H_N below this", unit="deg", min=0.0
+    )
+    final_hold_steps: int = option(
+        3, doc="convergence: consecutive steps within both tolerances", min=1
+    )
+    plane_distance_m: float = option(
+        0.3,
+        doc="d̂, estimate of the path cameras' distance to the plane; translations are "
+        "known up to d and are scaled by d̂",
+        unit="m",
+        min=1e-6,
+    )
+    normal_hint: tuple[float, float, float] = option(
+        (0.0, 0.0, 1.0), doc="first guess of the plane normal in a path image's frame"
+    )
+    min_local_scale: float = option(
+        0.6, doc="visibility: smallest local scale of t_G_i at a point", min=0.0
+    )
+    max_local_scale: float = option(
+        1.7, doc="visibility: largest local scale of t_G_i at a point", min=1.0
+    )
+    min_anisotropy: float = option(
+        0.7,
+        doc="visibility: smallest σ_min/σ_max of t_G_i's Jacobian at a point (≈ cos tilt)",
+        min=0.0,
+        max=1.0,
+    )
+    final_switch_overlap: float = option(
+        0.6,
+        doc="final law only when this fraction of ψN's predicted border area is in the image "
+        "(or nothing is left to attract)",
+        min=0.0,
+        max=1.0,
+    )
+    final_switch_min_points: int = option(
+        20, doc="final law only with at least this many visible points of ψN", min=4
+    )
+    next_set_min_outside: int = option(
+        3,
+        doc="stall fix: when fewer points of M_{i*} than this are outside C_free, attract "
+        "the next sets' points too",
+        min=0,
+    )
+    stall_steps: int = option(
+        100, doc="fail with 'stall' after this many steps without progress", min=1
+    )
+    stall_min_progress: float = option(
+        0.01,
+        doc="progress = i* grows, or V (|X_t| in the final phase) falls by this fraction of "
+        "its best value",
+        min=0.0,
+    )
+    max_blind_steps: int = option(
+        25, doc="fail with 'lost' after this many steps without any direct t_H_i", min=1
+    )
+    max_tracked: int = option(250, doc="cap on the number of tracked points", min=8)
+    max_entries_per_step: int = option(
+        40, doc="predicted points refined and added per step at most", min=1
+    )
+    entry_cooldown_steps: int = option(
+        8, doc="steps before a rejected entering point is tried again", min=0
+    )
+    anchor_per_step: int = option(
+        12, doc="tracked points re-aligned on their path image per step (against drift)", min=0
+    )
+    max_fit_points: int = option(
+        80,
+        doc="points used by the least-squares fit of a direct t_G_i (all for t_G_N in the "
+        "final phase)",
+        min=4,
+    )
+    anchor_per_step_final: int = option(
+        30, doc="tracked points re-aligned per step in the final phase", min=0
+    )
+    direct_window: tuple[int, int] = option(
+        (0, 2),
+        doc="fit t_H_i directly only for i in [i* - a, i* + b] (and N); others are composed",
+        min=0,
+    )
+    dof_weights: tuple[float, float, float, float, float, float] = option(
+        (1.0, 1.0, 10.0, 10.0, 10.0, 1.0),
+        doc="relative cost of (v_x, v_y, v_z, ω_x, ω_y, ω_z) in the damped inverse "
+        "(W of (LᵀL + μ' W)⁻¹Lᵀ); >1 makes a motion costlier",
+        min=0.0,
+    )
+    appearance_gain: float = option(
+        1.0,
+        doc="rate pulling the camera back to the distance and tilt of ψ_{i*+1} (added to the "
+        "potential force; 0: the paper's law alone)",
+        unit="1/s",
+        min=0.0,
+    )
+    tracker: TrackerConfig = option(
+        default_factory=TrackerConfig, doc="KLT tracking and entry refinement"
+    )
+    homography: HomographyOptions = option(
+        default_factory=_servo_homography_defaults, doc="robust fit of the direct t_G_i"
+    )
+
+    def validate(self, where: str = "") -> None:
+        from vismem.errors import ConfigError
+
+        if self.min_local_scale >= self.max_local_scale:
+            raise ConfigError(f"{where or 'servo'}.min_local_scale: must be below max_local_scale.")
+
+
+@dataclass
+class StepOutput:
+    """What one controller step decided, and why."""
+
+    #: commanded camera twist (v [m/s] = d̂ · v/d, ω [rad/s]) in the camera frame
+    twist: np.ndarray
+    #: the same as computed, (v/d [1/s], ω [rad/s])
+    twist_scaled: np.ndarray
+    phase: str  # "potential" | "final"
+    status: str  # "running" | "converged" | "failed"
+    reason: str
+    i_star: int
+    n_tracked: int
+    #: |V_i| for each path image i (N+1,)
+    V_sizes: np.ndarray
+    #: how each t_H_i was obtained: 0 none, 1 direct, 2 composed (N+1,)
+    H_source: np.ndarray
+    potential: float
+    #: visible points of M_{i*} (of M_{N-1} in the final phase)
+    n_visible_selected: int
+    #: points attracted by the potential (outside C_free)
+    n_attracted: int
+    #: |X_t| of the 2.5D law (t/d and θu stacked); NaN before the final phase
+    final_error: float
+    #: principal point of ψt in ψ0's pixels, via 0_G_i inv(t_G_i) (NaN if unknown)
+    pp_in_psi0: np.ndarray
+    #: estimated tilt of the optical axis from the plane normal, degrees (NaN if unknown)
+    tilt_deg: float
+    #: fraction of ψN's predicted border area inside the image
+    overlap_N: float
+    #: ms per part: track, homographies, control
+    timings: dict[str, float] = field(default_factory=dict)
+    #: tracked positions (n, 2) and predicted positions of the attracted points (m, 2)
+    tracked_uv: np.ndarray | None = None
+    attracted_uv: np.ndarray | None = None
+
+    @property
+    def H_source_names(self) -> list[str]:
+        return [H_SOURCE_NAMES[int(s)] for s in self.H_source]
+
+
+def _polygon_overlap(poly: np.ndarray, w: int, h: int) -> float:
+    """Area fraction of the convex quadrilateral ``poly`` (4, 2) inside the image rectangle."""
+    rect = np.array([[-0.5, -0.5], [w - 0.5, -0.5], [w - 0.5, h - 0.5], [-0.5, h - 0.5]])
+    P = poly.astype(np.float32)
+    area = abs(float(cv2.contourArea(P)))
+    if area <= 1e-9 or not cv2.isContourConvex(P.reshape(-1, 1, 2)):
+        return 0.0
+    inter, _ = cv2.intersectConvexConvex(P, rect.astype(np.float32))
+    return float(min(1.0, max(0.0, inter / area)))
+
+
+class PotentialController:
+    """The paper's controller; call :meth:`step` with each new camera image.
+
+    Parameters
+    ----------
+    path
+        ψ0 (initial) … ψN (desired) with the matching sets and homographies.
+    K_camera
+        (3, 3) intrinsics of the live camera.
+    cfg
+        Options (:class:`PotentialConfig`).
+    """
+
+    method = "potential"
+
+    def __init__(self, path: ImagePath, K_camera: np.ndarray, cfg: PotentialConfig | None = None):
+        self.cfg = cfg = cfg or PotentialConfig()
+        self.path = path
+        self.K = np.asarray(K_camera, float)
+        self.N = N = path.N
+        if N < 1:
+            raise BadInput("image path: at least two images (ψ0 and ψN) are needed.")
+        if len(path.pairs) != N:
+            raise BadInput(f"image path: {N + 1} images need {N} pairs, got {len(path.pairs)}.")
+        ids = np.concatenate([np.asarray(im.point_ids, np.int64) for im in path.images])
+        uniq, inv = np.unique(ids, return_inverse=True)
+        self.U = U = len(uniq)
+        offs = np.cumsum([0] + [len(im.point_ids) for im in path.images])
+        #: global point index of each point of each path image
+        self.img_g = [inv[offs[i] : offs[i + 1]] for i in range(N + 1)]
+        #: row of global point g in image i, or -1
+        self.pos = np.full((N + 1, U), -1, np.int64)
+        for i, g in enumerate(self.img_g):
+            self.pos[i, g] = np.arange(len(g))
+        #: membership of global point g in M_i
+        self.in_M = np.zeros((N, U), bool)
+        for i, pr in enumerate(path.pairs):
+            gi = self.img_g[i][np.asarray(pr.idx_i, np.int64)]
+            gj = self.img_g[i + 1][np.asarray(pr.idx_ip1, np.int64)]
+            if not np.array_equal(gi, gj):
+                raise BadInput(
+                    f"image path: pair {i}: idx_i and idx_ip1 do not name the same point ids."
+                )
+            self.in_M[i, gi] = True
+        #: last path image holding each point (for the order of entries)
+        self.latest = np.max(np.where(self.pos >= 0, np.arange(N + 1)[:, None], -1), axis=0)
+        # pixel homographies between path images, l_G_k for all l, k
+        Hs = [np.eye(3)] + [pr.i_H_ip1 / pr.i_H_ip1[2, 2] for pr in path.pairs]
+        zero_H = [np.eye(3)]
+        for i in range(1, N + 1):
+            zero_H.append(zero_H[-1] @ Hs[i])
+        self.G_path = np.empty((N + 1, N + 1, 3, 3))
+        Ks = [np.asarray(im.K, float) for im in path.images]
+        for a in range(N + 1):
+            for b in range(N + 1):
+                H = np.linalg.solve(zero_H[a], zero_H[b])
+                G = Ks[a] @ H @ np.linalg.inv(Ks[b])
+                self.G_path[a, b] = G / G[2, 2]
+        self.K_path = Ks
+        self.tracker = KLTTracker(cfg.tracker)
+        self.history: list[StepOutput] = []
+        self._k = 0
+        # tracked set: global index, position, image it entered from, last anchoring step
+        self.trk_g = np.zeros(0, np.int64)
+        self.trk_uv = np.zeros((0, 2))
+        self.trk_src = np.zeros(0, np.int64)
+        self.trk_anchor = np.zeros(0, np.int64)
+        self.trk_fail = np.zeros(0, np.int64)
+        self.tracked_flag = np.zeros(U, bool)
+        self.cooldown = np.full(U, -1, np.int64)
+        self.G = [None] * (N + 1)
+        self.H_src = np.zeros(N + 1, np.int8)
+        self.normals = [np.asarray(cfg.normal_hint, float) / np.linalg.norm(cfg.normal_hint)] * (
+            N + 1
+        )
+        self.i_star = 0
+        self.phase = "potential"
+        self.status = "running"
+        self.reason = ""
+        self._blind = 0
+        self._hold = 0
+        self._best_rank = -1
+        self._best_value = np.inf
+        self._no_progress = 0
+        self.C_free = None
+        self.size = None
+
+    # ------------------------------------------------------------------ helpers
+    def _in_C_free(self, uv: np.ndarray) -> np.ndarray:
+        u_m, u_M, v_m, v_M = self.C_free
+        return (uv[:, 0] >= u_m) & (uv[:, 0] <= u_M) & (uv[:, 1] >= v_m) & (uv[:, 1] <= v_M)
+
+    def _path_uv(self, i: int, g: np.ndarray) -> np.ndarray:
+        return self.path.images[i].points_uv[self.pos[i, g]]
+
+    def _scale_ok(self, i: int, uv_i: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Transfer by t_G_i, and whether each point passes the visibility (scale) rule."""
+        out, J, w = homography_jacobians(self.G[i], uv_i)
+        s, a = local_scale(J)
+        c = self.cfg
+        ok = (w > 0) & (s >= c.min_local_scale) & (s <= c.max_local_scale)
+        ok &= a >= c.min_anisotropy
+        return out, ok, w
+
+    def _init(self, image: np.ndarray) -> None:
+        h, w = image.shape[:2]
+        self.size = (w, h)
+        ml, mr, mt, mb = self.cfg.c_free_margin_px
+        self.C_free = (ml, w - 1 - mr, mt, h - 1 - mb)
+        if self.C_free[0] >= self.C_free[1] or self.C_free[2] >= self.C_free[3]:
+            raise BadInput(
+                f"servo.c_free_margin_px: {self.cfg.c_free_margin_px} leaves no free area in a "
+                f"{w}x{h} image."
+            )
+        im0 = self.path.images[0]
+        if im0.image.shape[:2] != (h, w):
+            raise BadInput(
+                f"image path: ψ0 is {im0.image.shape[1]}x{im0.image.shape[0]} but the camera "
+                f"gives {w}x{h} images."
+            )
+        # paper: the points known in ψ0 that lie in C_free are tracked from the start (the
+        # other images' points projected into ψ0 enter through the usual prediction step)
+        g0 = self.img_g[0]
+        uv0 = im0.points_uv
+        keep = self._in_C_free(uv0)
+        self._add_tracked(g0[keep], uv0[keep], np.zeros(int(keep.sum()), np.int64))
+        self.tracker.set_reference(im0.image)
+
+    def _add_tracked(self, g, uv, src) -> None:
+        self.trk_g = np.concatenate([self.trk_g, g])
+        self.trk_uv = np.concatenate([self.trk_uv, uv])
+        self.trk_src = np.concatenate([self.trk_src, src])
+        self.trk_anchor = np.concatenate([self.trk_anchor, np.full(len(g), self._k)])
+        self.trk_fail = np.concatenate([self.trk_fail, np.zeros(len(g), np.int64)])
+        self.tracked_flag[g] = True
+
+    def _keep_tracked(self, keep: np.ndarray) -> None:
+        self.tracked_flag[self.trk_g[~keep]] = False
+        self.trk_g = self.trk_g[keep]
+        self.trk_uv = self.trk_uv[keep]
+        self.trk_src = self.trk_src[keep]
+        self.trk_anchor = self.trk_anchor[keep]
+        self.trk_fail = self.trk_fail[keep]
+
+    # ------------------------------------------------------------------ step 2
+    def _fit(self, dst: np.ndarray, src: np.ndarray, all_points: bool):
+        """``dst_G_src`` from tracked points: least squares (on at most ``max_fit_points``
+        spread points), accepted if every point transfers within the threshold, else the
+        configured robust estimator on all points. Returns (G or None, inliers)."""
+        cfg = self.cfg
+        ho = cfg.homography
+        n = len(dst)
+        sub = np.arange(n)
+        if not all_points and n > cfg.max_fit_points:
+            sub = np.linspace(0, n - 1, cfg.max_fit_points).round().astype(np.int64)
+        G, _ = cv2.findHomography(src[sub], dst[sub], 0)
+        if G is not None and np.all(np.isfinite(G)) and abs(G[2, 2]) > 1e-12:
+            G = G / G[2, 2]
+            err = np.linalg.norm(apply_homography(G, src) - dst, axis=1)
+            inl = err <= ho.threshold_px
+            if inl.all():
+                return G, inl
+        G, inl = estimate_homography(
+            dst, src, ho.method, ho.threshold_px, ho.confidence, ho.max_iters, ho.seed
+        )
+        if G is None:
+            return None, np.ones(n, bool)
+        return G, inl
+
+    def _homographies(self) -> None:
+        cfg, N = self.cfg, self.N
+        lo = max(0, self.i_star - cfg.direct_window[0])
+        hi = min(N, self.i_star + 1 + cfg.direct_window[1])
+        wanted = set(range(lo, hi + 1)) | {N}
+        self.G = [None] * (N + 1)
+        self.H_src = np.zeros(N + 1, np.int8)
+        self.n_inliers = np.zeros(N + 1, np.int64)
+        outlier = np.zeros(len(self.trk_g), bool)
+        for i in sorted(wanted):
+            rows = self.pos[i, self.trk_g]
+            m = rows >= 0
+            if m.sum() < cfg.n_h:
+                continue
+            idx = np.flatnonzero(m)
+            src = self.path.images[i].points_uv[rows[m]]
+            G, inl = self._fit(self.trk_uv[m], src, all_points=(i == N and self.phase == "final"))
+            if G is None:
+                continue
+            self.G[i] = G
+            self.H_src[i] = H_DIRECT
+            self.n_inliers[i] = int(inl.sum())
+            outlier[idx[~inl]] = True
+        direct = [i for i in range(N + 1) if self.H_src[i] == H_DIRECT]
+        if not direct:
+            return
+        for i in range(N + 1):
+            if self.H_src[i] == H_DIRECT:
+                continue
+            below = [l for l in direct if l < i]
+            l = below[-1] if below else min(l for l in direct if l > i)
+            G = self.G[l] @ self.G_path[l, i]
+            self.G[i] = G / G[2, 2]
+            self.H_src[i] = H_COMPOSED
+        if outlier.any():
+            self._keep_tracked(~outlier)
+
+    # ------------------------------------------------------------------ step 3
+    def _visibility(self) -> tuple[np.ndarray, np.ndarray]:
+        """Per tracked point and path image: visible (member and scale rule), (n, N+1)."""
+        n = len(self.trk_g)
+        vis = np.zeros((n, self.N + 1), bool)
+        for i in range(self.N + 1):
+            rows = self.pos[i, self.trk_g]
+            m = rows >= 0
+            if not m.any() or self.G[i] is None:
+                continue
+            _, ok, _ = self._scale_ok(i, self.path.images[i].points_uv[rows[m]])
+            vis[np.flatnonzero(m), i] = ok
+        return vis
+
+    def _anchor(self, image: np.ndarray) -> None:
+        cfg = self.cfg
+        n = len(self.trk_g)
+        if n == 0:
+            return
+        budget = cfg.anchor_per_step if self.phase == "potential" else cfg.anchor_per_step_final
+        if self.phase == "final" and self.H_src[self.N] == H_DIRECT:
+            # the final law reads t_H_N: locate ψN's points on ψN's own templates, so that at
+            # the goal (current image = ψN) they sit exactly on their ψN coordinates
+            inN = self.pos[self.N, self.trk_g] >= 0
+            self.trk_src[inN] = self.N
+        order = np.argsort(self.trk_anchor, kind="stable")[:budget]
+        # anchor each on a directly estimated image holding it (its entry image if possible)
+        for i in np.unique(self.trk_src[order]):
+            sel = order[self.trk_src[order] == i]
+            j = int(i)
+            if self.G[j] is None or self.H_src[j] != H_DIRECT:
+                alt = [l for l in range(self.N + 1) if self.H_src[l] == H_DIRECT]
+                cand = [l for l in alt if np.all(self.pos[l, self.trk_g[sel]] >= 0)]
+                if not cand:
+                    self.trk_anchor[sel] = self._k
+                    continue
+                j = cand[-1]
+                self.trk_src[sel] = j
+            uv_i = self._path_uv(j, self.trk_g[sel])
+            uv, ok, _ = refine_entering_points(
+                image, self.trk_uv[sel], self.path.images[j].image, uv_i, self.G[j], cfg.tracker
+            )
+            self.trk_uv[sel[ok]] = uv[ok]
+            self.trk_fail[sel[ok]] = 0
+            self.trk_fail[sel[~ok]] += 1
+            self.trk_anchor[sel] = self._k
+        bad = self.trk_fail >= 3
+        if bad.any():
+            self._keep_tracked(~bad)
+
+    def _enter(self, image: np.ndarray) -> None:
+        cfg, N = self.cfg, self.N
+        room = min(cfg.max_entries_per_step, cfg.max_tracked - len(self.trk_g))
+        if room <= 0:
+            return
+        # preferred source image per point: direct ones by inliers, then composed ones near i*
+        order = sorted(
+            (i for i in range(N + 1) if self.G[i] is not None),
+            key=lambda i: (self.H_src[i] != H_DIRECT, -self.n_inliers[i], abs(i - self.i_star - 1)),
+        )
+        assigned = np.zeros(self.U, bool)
+        cand_g, cand_uv, cand_src = [], [], []
+        for i in order:
+            g = self.img_g[i]
+            free = ~self.tracked_flag[g] & ~assigned[g] & (self.cooldown[g] <= self._k)
+            free &= self.latest[g] >= self.i_star
+            if not free.any():
+                continue
+            g = g[free]
+            uv, ok, _ = self._scale_ok(i, self.path.images[i].points_uv[self.pos[i, g]])
+            assigned[g] = True  # the preferred image decides, even if the point is not visible
+            ok &= self._in_C_free(uv)
+            if ok.any():
+                cand_g.append(g[ok])
+                cand_uv.append(uv[ok])
+                cand_src.append(np.full(int(ok.sum()), i))
+        if not cand_g:
+            return
+        g = np.concatenate(cand_g)
+        uv = np.concatenate(cand_uv)
+        src = np.concatenate(cand_src)
+        # the furthest points along the path first
+        pick = np.argsort(-self.latest[g], kind="stable")[:room]
+        g, uv, src = g[pick], uv[pick], src[pick]
+        for i in np.unique(src):
+            m = src == i
+            uv_i = self._path_uv(int(i), g[m])
+            uv_r, ok, _ = refine_entering_points(
+                image, uv[m], self.path.images[int(i)].image, uv_i, self.G[int(i)], cfg.tracker
+            )
+            gm = g[m]
+            self.cooldown[gm[~ok]] = self._k + cfg.entry_cooldown_steps
+            if ok.any():
+                self._add_tracked(gm[ok], uv_r[ok], np.full(int(ok.sum()), int(i), np.int64))
+
+    # ------------------------------------------------------------------ steps 5-7
+    def _decompose(self, i: int):
+        H = euclidean_from_pixel(self.G[i], self.K, self.K_path[i])
+        rows = self.pos[i, self.trk_g]
+        m = rows >= 0
+        xy_b = pixel_to_normalised(self.K_path[i], self.path.images[i].points_uv[rows[m]])
+        xy_a = pixel_to_normalised(self.K, self.trk_uv[m])
+        dec = decompose_homography(H, xy_b if len(xy_b) else None, self.normals[i], xy_a)
+        self.normals[i] = dec.n
+        return dec
+
+    def _attracted(self) -> tuple[np.ndarray, list[int]]:
+        """Predicted positions of the points to attract (outside C_free), and the sets used."""
+        cfg, N = self.cfg, self.N
+        out, sets = [], []
+        total = 0
+        j = self.i_star
+        while j <= N - 1:
+            g = np.flatnonzero(self.in_M[j] & ~self.tracked_flag)
+            if self.G[j + 1] is not None and len(g):
+                uv, _, w = homography_jacobians(self.G[j + 1], self._path_uv(j + 1, g))
+                ok = (w > 0) & ~self._in_C_free(uv)
+                if ok.any():
+                    out.append(uv[ok])
+                    total += int(ok.sum())
+            sets.append(j)
+            if total >= max(cfg.next_set_min_outside, 1) or cfg.next_set_min_outside == 0:
+                break
+            j += 1
+        uv = np.concatenate(out) if out else np.zeros((0, 2))
+        return uv, sets
+
+    def _progress(self, rank: int, value: float) -> None:
+        c = self.cfg
+        if rank > self._best_rank:
+            self._best_rank, self._best_value, self._no_progress = rank, value, 0
+            return
+        if rank == self._best_rank and value < self._best_value * (1 - c.stall_min_progress):
+            self._best_value, self._no_progress = value, 0
+            return
+        if rank == self._best_rank:
+            self._best_value = min(self._best_value, value)
+        self._no_progress += 1
+
+    def _pp_in_psi0(self) -> np.ndarray:
+        direct = [i for i in range(self.N + 1) if self.H_src[i] == H_DIRECT]
+        if not direct:
+            return np.full(2, np.nan)
+        d = max(direct, key=lambda i: self.n_inliers[i])
+        G = self.G_path[0, d] @ np.linalg.inv(self.G[d])
+        return apply_homography(G, self.K[:2, 2][None])[0]
+
+    def _overlap_N(self) -> float:
+        if self.G[self.N] is None:
+            return 0.0
+        wN, hN = self.path.images[self.N].size
+        border = np.array([[-0.5, -0.5], [wN - 0.5, -0.5], [wN - 0.5, hN - 0.5], [-0.5, hN - 0.5]])
+        _, _, w = homography_jacobians(self.G[self.N], border)
+        if np.any(w <= 0):
+            return 0.0
+        return _polygon_overlap(apply_homography(self.G[self.N], border), *self.size)
+
+    # ------------------------------------------------------------------ the step
+    def step(self, image_t: np.ndarray) -> StepOutput:
+        """Process the camera image ψt (grey uint8) and return the commanded twist."""
+        cfg, N = self.cfg, self.N
+        if self.status != "running":
+            return self._record(np.zeros(6), np.zeros(6), 0.0, 0, 0, np.nan, np.nan, 0.0, {})
+        tm: dict[str, float] = {}
+        t0 = time.perf_counter()
+        if self._k == 0:
+            self._init(image_t)
+        # 1. tracking
+        if len(self.trk_g):
+            uv, ok = self.tracker.track(image_t, self.trk_uv)
+            self.trk_uv = uv
+            self._keep_tracked(ok)
+        else:
+            self.tracker.set_reference(image_t)
+        t1 = time.perf_counter()
+        # 2. homographies
+        self._homographies()
+        t2 = time.perf_counter()
+        if not np.any(self.H_src == H_DIRECT):
+            self._blind += 1
+            tm.update(track=(t1 - t0) * 1e3, homographies=(t2 - t1) * 1e3, control=0.0)
+            if self._blind > cfg.max_blind_steps:
+                self.status = "failed"
+                self.reason = (
+                    f"lost: no path image has {cfg.n_h} tracked points for {self._blind} steps"
+                )
+            self._k += 1
+            return self._record(np.zeros(6), np.zeros(6), np.nan, 0, 0, np.nan, np.nan, 0.0, tm)
+        self._blind = 0
+        # 3. re-anchoring, visibility, removal, entries
+        self._anchor(image_t)
+        inside = self._in_C_free(self.trk_uv)
+        vis = self._visibility()
+        keep = inside & vis.any(axis=1)
+        # points only of images already passed leave the tracked set
+        keep &= self.latest[self.trk_g] >= self.i_star
+        self._keep_tracked(keep)
+        vis = vis[keep]
+        t3 = time.perf_counter()
+        self._enter(image_t)
+        vis = self._visibility()
+        t4 = time.perf_counter()
+        # 4. i*: the largest i whose M_i has >= N_M visible points
+        counts = np.array([int(np.sum(vis[:, i] & self.in_M[i, self.trk_g])) for i in range(N)])
+        good = np.flatnonzero(counts >= cfg.n_m)
+        if len(good):
+            self.i_star = int(good[-1])
+        elif counts.max(initial=0) > 0:
+            self.i_star = int(np.argmax(counts))
+        i_star = self.i_star
+        V_sizes = vis.sum(axis=0)
+        # 7. switch to the final law when close to ψN
+        overlap = self._overlap_N()
+        nN = int(V_sizes[N])
+        att_uv, _ = self._attracted() if self.phase == "potential" else (np.zeros((0, 2)), [])
+        if (
+            self.phase == "potential"
+            and self.H_src[N] == H_DIRECT
+            and nN >= cfg.final_switch_min_points
+            and (overlap >= cfg.final_switch_overlap or (i_star == N - 1 and len(att_uv) == 0))
+        ):
+            self.phase = "final"
+            self._best_rank, self._best_value, self._no_progress = -1, np.inf, 0
+            logger.debug("step %d: switch to the final law (overlap %.2f)", self._k, overlap)
+        V = 0.0
+        final_err = np.nan
+        tilt = np.nan
+        twist_s = np.zeros(6)
+        if self.phase == "potential":
+            j = min(i_star + 1, N)
+            dec = self._decompose(j)
+            n_t = dec.R @ dec.n
+            tilt = float(np.degrees(np.arccos(np.clip(abs(n_t[2]), 0.0, 1.0))))
+            if len(att_uv):
+                V, grad = visibility_potential(att_uv, self.C_free, cfg.k, cfg.t)
+                xy = pixel_to_normalised(self.K, att_uv)
+                rho = rho_ratios(dec, xy)
+                ok = np.isfinite(rho) & (rho > 0)
+                if ok.any():
+                    twist_s = potential_force(
+                        xy[ok],
+                        rho[ok],
+                        grad_uv_to_xy(grad[ok], self.K),
+                        cfg.gain,
+                        cfg.damping,
+                        weights=cfg.dof_weights,
+                    )
+            if cfg.appearance_gain > 0:
+                twist_s = twist_s + appearance_twist(
+                    dec.R, dec.t_over_d, dec.n, cfg.appearance_gain
+                )
+            self._progress(i_star, V)
+        else:
+            if self.H_src[N] == H_NONE or nN < 4:
+                self.status, self.reason = "failed", "lost: ψN's points left the view"
+            else:
+                dec = self._decompose(N)
+                tu = theta_u(dec.R)
+                n_t = dec.R @ dec.n
+                tilt = float(np.degrees(np.arccos(np.clip(abs(n_t[2]), 0.0, 1.0))))
+                final_err = float(np.linalg.norm(np.r_[dec.t_over_d, tu]))
+                within = (
+                    np.linalg.norm(dec.t_over_d) <= cfg.final_tol_translation
+                    and np.degrees(np.linalg.norm(tu)) <= cfg.final_tol_rotation_deg
+                )
+                self._hold = self._hold + 1 if within else 0
+                twist_s = final_law(dec.R, dec.t_over_d, cfg.final_gain)
+                if self._hold >= cfg.final_hold_steps:
+                    self.status, self.reason = "converged", "converged"
+                    twist_s = np.zeros(6)
+                self._progress(N, final_err)
+        if self.status == "running" and self._no_progress >= cfg.stall_steps:
+            self.status = "failed"
+            what = f"V={V:.3g}" if self.phase == "potential" else f"|X_t|={final_err:.3g}"
+            self.reason = (
+                f"stall: no progress for {self._no_progress} steps in the {self.phase} phase "
+                f"(i*={i_star}, {what}, {len(att_uv)} points to attract)"
+            )
+        if self.status != "running":
+            twist_s = np.zeros(6)
+        twist = np.r_[cfg.plane_distance_m * twist_s[:3], twist_s[3:]]
+        t5 = time.perf_counter()
+        tm.update(
+            track=(t1 - t0 + t4 - t3) * 1e3,
+            homographies=(t3 - t1) * 1e3,
+            control=(t5 - t4) * 1e3,
+        )
+        n_sel = (
+            int(counts[i_star])
+            if self.phase == "potential"
+            else int(np.sum(vis[:, N] & self.in_M[N - 1, self.trk_g]))
+        )
+        self._k += 1
+        return self._record(
+            twist,
+            twist_s,
+            V,
+            n_sel,
+            len(att_uv),
+            final_err,
+            tilt,
+            overlap,
+            tm,
+            V_sizes,
+            att_uv,
+        )
+
+    def _record(
+        self,
+        twist,
+        twist_s,
+        V,
+        n_sel,
+        n_att,
+        final_err,
+        tilt,
+        overlap,
+        tm,
+        V_sizes=None,
+        att_uv=None,
+    ) -> StepOutput:
+        out = StepOutput(
+            twist=np.asarray(twist, float),
+            twist_scaled=np.asarray(twist_s, float),
+            phase=self.phase,
+            status=self.status,
+            reason=self.reason,
+            i_star=self.i_star,
+            n_tracked=len(self.trk_g),
+            V_sizes=np.zeros(self.N + 1, np.int64) if V_sizes is None else V_sizes,
+            H_source=self.H_src.copy(),
+            potential=float(V),
+            n_visible_selected=int(n_sel),
+            n_attracted=int(n_att),
+            final_error=float(final_err),
+            pp_in_psi0=self._pp_in_psi0(),
+            tilt_deg=float(tilt),
+            overlap_N=float(overlap),
+            timings=tm,
+            tracked_uv=self.trk_uv.copy(),
+            attracted_uv=None if att_uv is None else np.asarray(att_uv).copy(),
+        )
+        self.history.append(out)
+        return out
