@@ -43,8 +43,11 @@ PATH_XY = [(-0.24, 0.14), (-0.25, 0.02), (-0.20, -0.12), (0.0, -0.15), (0.20, -0
 HEIGHT_M = 0.30
 DT_S = 0.04
 TIMING_PARTS = ["render", "track", "homographies", "control", "robot"]
-#: what the servo config of the fixture's runs says (C_free margin 40 px, as DESIGN.md §3)
-SERVO_YAML = {"servo": {"k": 0.05, "t": 0.5, "C_free_margin_px": 40.0, "N_M": 20}}
+#: what the servo config of the fixture's runs says (keys of vismem.servo.controller's
+#: PotentialConfig; C_free margins left, right, top, bottom of 40 px, as DESIGN.md §3)
+SERVO_YAML = {
+    "servo": {"k": 0.05, "t": 0.5, "c_free_margin_px": [40.0, 40.0, 40.0, 40.0], "n_m": 20}
+}
 
 
 def _config() -> Config:
@@ -218,7 +221,7 @@ def synthetic_run(
         for i, pair in enumerate(path.pairs):
             visible_pair[s, i] = int(ok[path.images[i].point_ids[pair.idx_i]].sum())
         n_tracked[s] = int(ok[all_ids].sum())
-    N_M = SERVO_YAML["servo"]["N_M"]
+    N_M = SERVO_YAML["servo"]["n_m"]
     enough = visible_pair >= N_M
     i_star = np.where(enough.any(axis=1), N - 1 - np.argmax(enough[:, ::-1], axis=1), 0)
     i_star = np.maximum.accumulate(i_star).astype(np.int64)
@@ -259,7 +262,7 @@ def synthetic_run(
     w_T_c, pp, timing = w_T_c[:T], pp[:T], timing[:T]
     anim_steps = np.arange(0, T, 5, dtype=np.int64)
     tracked, predicted = [], []
-    C = SERVO_YAML["servo"]["C_free_margin_px"]
+    C = SERVO_YAML["servo"]["c_free_margin_px"][0]
     for s in anim_steps:
         uv, ok = _in_view(K, w_T_c[s], P, size, margin=C)
         tracked.append(uv[ok][:60])

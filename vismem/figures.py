@@ -504,7 +504,7 @@ def visible_istar(
     ax2.set_xlabel(tlabel if runs else "step")
     ax2.legend(fontsize=7)
     fig.tight_layout()
-    return _save(fig, out, svg=True)
+    return _save(fig, out, svg=False)
 
 
 def twist_plot(out: Path, runs: Mapping[str, Mapping[str, np.ndarray]]) -> list[Path]:
@@ -531,7 +531,7 @@ def twist_plot(out: Path, runs: Mapping[str, Mapping[str, np.ndarray]]) -> list[
     axes[0, 0].set_title("translation velocity (camera frame)")
     axes[0, 1].set_title("rotation velocity (camera frame)")
     fig.tight_layout()
-    return _save(fig, out, svg=True)
+    return _save(fig, out, svg=False)
 
 
 def potential_plot(out: Path, runs: Mapping[str, Mapping[str, np.ndarray]]) -> list[Path]:
@@ -557,7 +557,7 @@ def potential_plot(out: Path, runs: Mapping[str, Mapping[str, np.ndarray]]) -> l
     if ax2.lines:
         ax2.legend(fontsize=7)
     fig.tight_layout()
-    return _save(fig, out, svg=True)
+    return _save(fig, out, svg=False)
 
 
 # ----------------------------------------------------------------------------- animation
