@@ -476,8 +476,8 @@ def visible_istar(
 ) -> list[Path]:
     """Visible points of the selected set M_{i*} (and tracked points) and i* over time.
 
-    ``runs[method]`` may hold ``t_s``, ``visible_selected``, ``n_tracked``, ``i_star``,
-    ``phase``; missing ones are skipped. The final phase starts at the dotted line.
+    ``runs[method]`` may hold ``t_s``, ``visible_selected``, ``n_tracked``, ``n_attracted``,
+    ``i_star``, ``phase``; missing ones are skipped. The final phase starts at the dotted line.
     """
     fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
     for m, s in runs.items():
@@ -489,6 +489,9 @@ def visible_istar(
             )
         if s.get("n_tracked") is not None:
             ax1.plot(t, s["n_tracked"], color=colour, lw=0.8, ls=":", label=f"{label}: tracked")
+        if s.get("n_attracted") is not None:
+            ax1.plot(t, s["n_attracted"], color=colour, lw=0.8, ls="--",
+                     label=f"{label}: attracted")  # fmt: skip
         if s.get("i_star") is not None:
             ax2.step(t, s["i_star"], where="post", color=colour, lw=1.4, label=label)
         k = _final_phase_start(s)
@@ -562,7 +565,7 @@ def potential_plot(out: Path, runs: Mapping[str, Mapping[str, np.ndarray]]) -> l
 
 # ----------------------------------------------------------------------------- animation
 def gif_backend() -> str:
-    """'pillow' (matplotlib's PillowWriter), 'imageio', or 'png' (numbered frames only)."""
+    """'pillow', 'imageio', or 'png' (numbered frames only): what writes the animation."""
     try:
         import PIL  # noqa: F401
 
@@ -577,6 +580,51 @@ def gif_backend() -> str:
         return "png"
 
 
+def _draw_frame(
+    frame: np.ndarray | None,
+    tracked: np.ndarray,
+    predicted: np.ndarray,
+    C_free: tuple[float, float, float, float],
+    size: tuple[int, int],
+    title: str,
+    scale: float,
+) -> np.ndarray:
+    """One RGB animation frame drawn with OpenCV (a few ms, against ~50 ms with matplotlib)."""
+    import cv2
+
+    w, h = size
+    img = np.full((h, w), 200, np.uint8) if frame is None else np.asarray(frame, np.uint8)
+    if img.ndim == 2:
+        img = cv2.cvtColor(img, cv2.COLOR_GRAY2RGB)
+    sw, sh = max(1, round(w * scale)), max(1, round(h * scale))
+    img = cv2.resize(img, (sw, sh), interpolation=cv2.INTER_AREA)
+    s = 16  # sub-pixel drawing: coordinates in 1/16 px
+
+    def px(uv):
+        # pixel centres at integers in the source; the resized image's centres move by scale
+        q = (np.asarray(uv, float).reshape(-1, 2) + 0.5) * scale - 0.5
+        return np.round(q * s).astype(np.int32)
+
+    u_m, u_M, v_m, v_M = C_free
+    c = px([[u_m, v_m], [u_M, v_M]])
+    cv2.rectangle(img, tuple(c[0]), tuple(c[1]), (255, 220, 0), 1, cv2.LINE_AA, 4)
+    r = max(2, round(3 * scale * 2))
+    for q in px(predicted):
+        x, y = q
+        d = r * s
+        cv2.line(img, (x - d, y - d), (x + d, y + d), (255, 140, 0), 1, cv2.LINE_AA, 4)
+        cv2.line(img, (x - d, y + d), (x + d, y - d), (255, 140, 0), 1, cv2.LINE_AA, 4)
+    for q in px(tracked):
+        cv2.circle(img, tuple(q), r * s, (0, 230, 0), -1, cv2.LINE_AA, 4)
+        cv2.circle(img, tuple(q), r * s, (0, 0, 0), 1, cv2.LINE_AA, 4)
+    band = np.full((18, sw, 3), 255, np.uint8)
+    cv2.putText(band, title, (4, 13), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 0, 0), 1, cv2.LINE_AA)
+    legend = "green: tracked  orange x: predicted  yellow: C_free"
+    cv2.putText(img, legend, (4, sh - 5), cv2.FONT_HERSHEY_SIMPLEX, 0.33, (255, 255, 255), 1,
+                cv2.LINE_AA)  # fmt: skip
+    return np.vstack([band, img])
+
+
 def animation(
     out: Path,
     frames: Sequence[np.ndarray | None],
@@ -587,64 +635,44 @@ def animation(
     size: tuple[int, int],
     titles: Sequence[str],
     fps: float = 8.0,
+    width_px: int = 320,
     backend: str | None = None,
 ) -> list[Path]:
     """The camera view with the tracked points, the predicted points and C_free drawn on it.
 
-    ``frames`` are grey images (or None: a blank frame). Writes ``out`` (a GIF) with
-    the available backend (:func:`gif_backend`); without one, numbered PNG frames in
-    the folder ``out`` without its suffix, whose paths are returned.
+    ``frames`` are grey images of ``size`` (or None: a blank frame), drawn ``width_px``
+    wide. Writes ``out`` (a GIF) with the available backend (:func:`gif_backend`:
+    pillow, else imageio); without either, numbered PNG frames in the folder ``out``
+    without its suffix. Returns the written paths.
     """
+    import cv2
+
     backend = backend or gif_backend()
-    w, h = size
-    u_m, u_M, v_m, v_M = C_free
-    fig = plt.figure(figsize=(w / 160 + 0.2, h / 160 + 0.45), dpi=80)
-    ax = fig.add_axes((0.01, 0.01, 0.98, 0.86))
-    ax.axis("off")
-    blank = np.full((h, w), 200, np.uint8)
-    im = ax.imshow(blank, cmap="gray", vmin=0, vmax=255, interpolation="bilinear")
-    ax.plot(*_closed([[u_m, v_m], [u_M, v_m], [u_M, v_M], [u_m, v_M]]).T, color="yellow", lw=1.0)
-    tr = ax.scatter([], [], s=9, color="lime", edgecolors="k", linewidths=0.3, label="tracked")
-    pr = ax.scatter([], [], s=14, color="orange", marker="x", linewidths=0.8, label="predicted")
-    ax.set_xlim(-0.5, w - 0.5)
-    ax.set_ylim(h - 0.5, -0.5)
-    ax.legend(loc="lower right", fontsize=6, framealpha=0.6)
-    title = ax.set_title("", fontsize=7)
-
-    def draw(i: int) -> None:
-        im.set_data(blank if frames[i] is None else frames[i])
-        tr.set_offsets(np.asarray(tracked_uv[i], float).reshape(-1, 2))
-        pr.set_offsets(np.asarray(predicted_uv[i], float).reshape(-1, 2))
-        title.set_text(titles[i])
-
+    scale = min(1.0, width_px / size[0])
+    images = [
+        _draw_frame(frames[i], tracked_uv[i], predicted_uv[i], C_free, size, titles[i], scale)
+        for i in range(len(frames))
+    ]
     out = Path(out)
-    written: list[Path] = []
+    out.parent.mkdir(parents=True, exist_ok=True)
+    duration_ms = int(round(1000.0 / fps))
     if backend == "pillow":
-        from matplotlib.animation import PillowWriter
+        from PIL import Image
 
-        writer = PillowWriter(fps=fps)
-        with writer.saving(fig, str(out), dpi=80):
-            for i in range(len(frames)):
-                draw(i)
-                writer.grab_frame()
-        written.append(out)
-    elif backend == "imageio":
+        pil = [Image.fromarray(im).quantize(colors=64, method=Image.Quantize.MEDIANCUT)
+               for im in images]  # fmt: skip
+        pil[0].save(out, save_all=True, append_images=pil[1:], duration=duration_ms, loop=0)
+        return [out]
+    if backend == "imageio":
         import imageio
 
-        images = []
-        for i in range(len(frames)):
-            draw(i)
-            fig.canvas.draw()
-            images.append(np.asarray(fig.canvas.buffer_rgba())[..., :3].copy())
-        imageio.mimsave(out, images, duration=1.0 / fps, loop=0)
-        written.append(out)
-    else:
-        folder = out.with_suffix("")
-        folder.mkdir(parents=True, exist_ok=True)
-        for i in range(len(frames)):
-            draw(i)
-            p = folder / f"frame_{i:03d}.png"
-            fig.savefig(p, dpi=80)
-            written.append(p)
-    plt.close(fig)
+        imageio.mimsave(out, images, duration=duration_ms / 1000.0, loop=0)
+        return [out]
+    folder = out.with_suffix("")
+    folder.mkdir(parents=True, exist_ok=True)
+    written = []
+    for i, im in enumerate(images):
+        p = folder / f"frame_{i:03d}.png"
+        cv2.imwrite(str(p), cv2.cvtColor(im, cv2.COLOR_RGB2BGR))
+        written.append(p)
     return written

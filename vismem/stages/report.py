@@ -720,8 +720,9 @@ def build_figures(folder: Path, td: TaskData, partner: TaskData | None, base) ->
         Figure(
             "visible",
             "Visible points and i* over time",
-            "Top: visible points of the selected matching set M_i* (solid) and tracked points "
-            "(dotted). Bottom: the index i* of the selected set (−1 once the final 2.5D law runs).",
+            "Top: visible points of the selected matching set M_i* (solid), tracked points "
+            "(dotted) and, where recorded, the points the potential attracts (dashed). "
+            "Bottom: the index i* of the selected set (−1 once the final 2.5D law runs).",
             figures.visible_istar(
                 folder / FIGURES["visible"], {m: _series(r) for m, r in td.runs.items()}, N_M=N_M
             ),
