@@ -1035,9 +1035,14 @@ def _experiment_a(td: TaskData) -> str:
         return ""
     p = runs[PROPOSED].summary
     out = []
-    conv = "converged" if p.get("converged") else f"did not converge ({p.get('reason', '')})"
+    n = fmt(p.get("steps"))
+    conv = (
+        f"converged in {n} steps"
+        if p.get("converged")
+        else f"did not converge: it stopped after {n} steps ({p.get('reason', '')})"
+    )
     out.append(
-        f"The proposed method {conv} in {fmt(p.get('steps'))} steps, final error "
+        f"The proposed method {conv}, final error "
         f"{fmt(p.get('final_error_mm'))} mm / {fmt(p.get('final_error_deg'))}°."
     )
     pp0, L0 = _num(p.get("pp_path_length_px")), _num(p.get("path_length_m"))
