@@ -456,3 +456,55 @@ def _extract_paper(grey: np.ndarray, cfg: FeatureConfig) -> Features:
         responses=C[:, 0].astype(np.float32),
         kind="paper",
     )
+
+
+# --- features.h5 --------------------------------------------------------------------------
+
+FEATURES_SCHEMA = "vismem.features"
+
+
+def write_features(f, names: list[str], feats: dict[str, Features], cfg: FeatureConfig) -> None:
+    """Write the features of every image into the open ``vismem.features`` artefact ``f``."""
+    from vismem.artefacts import write_str_list
+
+    d, dtype = descriptor_shape(cfg)
+    f.attrs["kind"] = cfg.kind
+    f.attrs["descriptor_dim"] = d
+    f.attrs["descriptor_dtype"] = str(dtype)
+    write_str_list(f, "names", names)
+    images = f.create_group("images")
+    for name in names:
+        ft = feats[name]
+        g = images.create_group(name)
+        g.attrs["width"], g.attrs["height"] = int(ft.image_size[0]), int(ft.image_size[1])
+        g.create_dataset("keypoints_uv", data=ft.keypoints_uv.astype(np.float32))
+        g.create_dataset("descriptors", data=ft.descriptors.astype(dtype))
+        g.create_dataset("scales", data=ft.scales.astype(np.float32))
+        g.create_dataset("orientations", data=ft.orientations.astype(np.float32))
+        g.create_dataset("responses", data=ft.responses.astype(np.float32))
+
+
+def read_features(path) -> tuple[list[str], dict[str, Features], FeatureConfig]:
+    """Names, per-image :class:`Features` and the :class:`FeatureConfig` of ``features.h5``."""
+    import yaml
+
+    from vismem.artefacts import open_artefact, read_str_list
+    from vismem.options import from_mapping
+
+    with open_artefact(path, FEATURES_SCHEMA) as f:
+        names = read_str_list(f, "names")
+        plain = yaml.safe_load(str(f.attrs["config_yaml"]) or "{}") or {}
+        cfg = from_mapping(FeatureConfig, plain.get("features", {}), "features")
+        feats = {}
+        for name in names:
+            g = f["images"][name]
+            feats[name] = Features(
+                keypoints_uv=g["keypoints_uv"][()],
+                descriptors=g["descriptors"][()],
+                scales=g["scales"][()],
+                orientations=g["orientations"][()],
+                responses=g["responses"][()],
+                kind=str(f.attrs["kind"]),
+                image_size=(int(g.attrs["width"]), int(g.attrs["height"])),
+            )
+    return names, feats, cfg

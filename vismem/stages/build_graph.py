@@ -1,14 +1,58 @@
 """Stage ``build-graph``: interest points of every base image, robust matching of the
-candidate pairs, and the image graph (paper §II-A)."""
+candidate pairs, and the image graph (paper §II-A).
+
+``run(config, workspace, ...)`` reads ``base.h5`` (or first ingests a folder of
+images exactly as ``capture-base --images`` does), writes ``features.h5`` (per
+image: keypoints, descriptors, scales, orientations, responses, size) and
+``graph.h5``: one node per image, an edge between two images whose robust
+matching passes the edge rule (:mod:`vismem.matching`), weighted by
+1 / inliers, with its pixel homography ``i_G_j`` (points of j into i), its
+Euclidean homography ``i_H_j = K_i⁻¹ i_G_j K_j`` and its inlier
+correspondences; and the statistics of every tested pair.
+
+Matching runs in ``jobs`` processes; every pair's result depends only on the two
+images and a seed derived from the pair, so ``graph.h5`` is the same for any
+number of jobs (apart from the ``timing`` group and the creation time). Verified
+pairs are checkpointed in ``graph.partial/`` in the workspace, chunk by chunk
+(each chunk written to a temporary file and renamed), so an interrupted run
+(Ctrl-C, ``kill -9``) resumes without redoing them; the folder is removed once
+``graph.h5`` is in place.
+"""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import contextlib
+import hashlib
+import json
+import multiprocessing
+import os
+import shutil
+import time
+from dataclasses import dataclass, field, replace
+from pathlib import Path
 from typing import Literal
 
+import numpy as np
+import yaml
+
+from vismem import __version__
+from vismem.artefacts import (
+    check_writable,
+    file_sha256,
+    open_artefact,
+    read_str_list,
+    text_sha256,
+    write_artefact,
+    write_str_list,
+)
+from vismem.errors import BadInput
+from vismem.log import logger
 from vismem.options import option
+from vismem.progress import bar
+from vismem.workspace import Workspace
 
 PairsMode = Literal["auto", "exhaustive", "retrieval", "sequential"]
+GRAPH_SCHEMA = "vismem.graph"
 
 
 @dataclass(frozen=True)
@@ -22,12 +66,560 @@ class GraphConfig:
         "exhaustive_max_images, retrieval above",
     )
     top_k: int = option(10, doc="retrieval: candidates matched per image", min=1)
-    window: int = option(5, doc="sequential: each image is matched with the next `window` ones",
-                         min=1)  # fmt: skip
+    retrieval_index: Literal["exact", "ivf", "hnsw"] = option(
+        "ivf",
+        doc="retrieval: search structure used to pick the pairs (approximate keeps the cost "
+        "linear in the number of images)",
+    )
+    retrieval_descriptors: int = option(
+        1000, doc="retrieval: strongest descriptors per image used to pick the pairs", min=1
+    )
+    window: int = option(
+        5, doc="sequential: each image is matched with the next `window` ones", min=1
+    )
     exhaustive_max_images: int = option(100, doc="auto: largest base matched exhaustively", min=2)
-    jobs: int = option(1, doc="matching processes (the artefact is the same for any number)",
-                       min=1)  # fmt: skip
+    jobs: int = option(
+        1, doc="processes for extraction and matching (the artefact is the same for any number)",
+        min=1,
+    )  # fmt: skip
     checkpoint_pairs: int = option(
-        200, doc="verified pairs between two checkpoints of an interrupted run", min=1
+        100, doc="verified pairs per checkpoint chunk of an interrupted run", min=1
     )
     seed: int = option(0, doc="seed of the robust homography estimation")
+
+
+# --- the graph artefact in memory --------------------------------------------------------
+
+
+@dataclass
+class ImageGraph:
+    """``graph.h5`` in memory. Edge e joins ``edge_i[e] < edge_j[e]``."""
+
+    names: list[str]
+    #: (n, 2) int (width, height)
+    sizes: np.ndarray
+    #: (n, 3, 3) intrinsics
+    K: np.ndarray
+    edge_i: np.ndarray
+    edge_j: np.ndarray
+    inliers: np.ndarray
+    weight: np.ndarray
+    #: (E, 3, 3) pixel homographies mapping points of image j into image i
+    i_G_j: np.ndarray
+    #: (E, 3, 3) Euclidean homographies K_i⁻¹ i_G_j K_j
+    i_H_j: np.ndarray
+    #: (E + 1,) offsets into ``match_idx``
+    match_offsets: np.ndarray
+    #: (M, 2) [keypoint index in image i, keypoint index in image j] of every edge's inliers
+    match_idx: np.ndarray
+    edge_rule: str = ""
+    #: statistics of every tested pair: i, j, tentative, inliers, accepted, reason
+    pairs: dict[str, np.ndarray] = field(default_factory=dict)
+
+    def matches(self, e: int) -> np.ndarray:
+        """(m, 2) inlier keypoint indices of edge ``e`` ([in image i, in image j])."""
+        return self.match_idx[self.match_offsets[e] : self.match_offsets[e + 1]]
+
+    def to_networkx(self):
+        """A networkx graph: nodes are image indices (attribute ``name``), edges carry
+        ``weight``, ``inliers`` and ``edge`` (the edge index)."""
+        import networkx as nx
+
+        g = nx.Graph()
+        for k, name in enumerate(self.names):
+            g.add_node(k, name=name)
+        for e in range(len(self.edge_i)):
+            g.add_edge(
+                int(self.edge_i[e]),
+                int(self.edge_j[e]),
+                weight=float(self.weight[e]),
+                inliers=int(self.inliers[e]),
+                edge=e,
+            )
+        return g
+
+    @property
+    def components(self) -> int:
+        import networkx as nx
+
+        return nx.number_connected_components(self.to_networkx())
+
+
+def read_graph(path: Path) -> ImageGraph:
+    """Read ``graph.h5`` (checks its schema and version)."""
+    with open_artefact(path, GRAPH_SCHEMA) as f:
+        n, e = f["nodes"], f["edges"]
+        p = f["pairs"]
+        return ImageGraph(
+            names=read_str_list(n, "names"),
+            sizes=n["image_size"][()],
+            K=n["K"][()],
+            edge_i=e["i"][()],
+            edge_j=e["j"][()],
+            inliers=e["inliers"][()],
+            weight=e["weight"][()],
+            i_G_j=e["i_G_j"][()],
+            i_H_j=e["i_H_j"][()],
+            match_offsets=e["match_offsets"][()],
+            match_idx=e["match_idx"][()],
+            edge_rule=str(f.attrs["edge_rule"]),
+            pairs={
+                "i": p["i"][()],
+                "j": p["j"][()],
+                "tentative": p["tentative"][()],
+                "inliers": p["inliers"][()],
+                "accepted": p["accepted"][()],
+                "reason": np.array(read_str_list(p, "reason"), dtype=object),
+            },
+        )
+
+
+# --- pair selection ----------------------------------------------------------------------
+
+
+def select_pairs(names: list[str], feats: dict, config) -> tuple[np.ndarray, str]:
+    """(P, 2) int pairs i < j to match, sorted, and the mode used."""
+    g: GraphConfig = config.graph
+    n = len(names)
+    mode = g.pairs
+    if mode == "auto":
+        mode = "exhaustive" if n <= g.exhaustive_max_images else "retrieval"
+    if n < 2:
+        return np.zeros((0, 2), np.int64), mode
+    if mode == "exhaustive":
+        i, j = np.triu_indices(n, 1)
+        return np.stack([i, j], axis=1).astype(np.int64), mode
+    if mode == "sequential":
+        pairs = [(i, j) for i in range(n) for j in range(i + 1, min(n, i + 1 + g.window))]
+        return np.array(pairs, np.int64).reshape(-1, 2), mode
+    from vismem.retrieval import VoteIndex
+
+    m = g.retrieval_descriptors
+    cfg = replace(config.index, kind=g.retrieval_index)
+    index = VoteIndex.build([feats[nm].descriptors[:m] for nm in names], names, cfg)
+    chosen = set()
+    b = bar("retrieve pairs", total=n)
+    try:
+        for i, nm in enumerate(names):
+            ranked = [k for k, _ in index.query(feats[nm].descriptors[:m]) if k != i]
+            for k in ranked[: g.top_k]:
+                chosen.add((min(i, k), max(i, k)))
+            b.update()
+    finally:
+        b.close()
+    return np.array(sorted(chosen), np.int64).reshape(-1, 2), mode
+
+
+def pair_seed(seed: int, i: int, j: int) -> int:
+    """The robust estimator's seed for pair (i, j): independent of the order of work."""
+    return (seed * 1_000_003 + i * 65_537 + j) % 2_147_483_647
+
+
+# --- worker processes --------------------------------------------------------------------
+
+_WORKER: dict = {}
+
+
+def _single_thread() -> tuple[int, int]:
+    """One thread for OpenCV and FAISS: parallelism comes from processes, and results then
+    cannot depend on the thread count."""
+    import cv2
+    import faiss
+
+    before = (cv2.getNumThreads(), faiss.omp_get_max_threads())
+    cv2.setNumThreads(1)
+    faiss.omp_set_num_threads(1)
+    return before
+
+
+def _restore_threads(before: tuple[int, int]) -> None:
+    import cv2
+    import faiss
+
+    cv2.setNumThreads(before[0])
+    faiss.omp_set_num_threads(before[1])
+
+
+def _extract_task(args):
+    from vismem.features import extract
+    from vismem.imageio import to_grey_u8
+
+    base_path, name, fcfg = args
+    import h5py
+
+    with h5py.File(base_path, "r") as f:
+        image = f["images"][name]["image"][()]
+    return name, extract(to_grey_u8(image), fcfg)
+
+
+def _match_task(args):
+    from vismem.features import read_features
+    from vismem.matching import match_pair
+
+    features_path, i, j, mcfg, seed = args
+    if _WORKER.get("features_path") != features_path:
+        names, feats, _ = read_features(features_path)
+        _WORKER.update(features_path=features_path, names=names, feats=feats)
+    names, feats = _WORKER["names"], _WORKER["feats"]
+    fa, fb = feats[names[i]], feats[names[j]]
+    pm = match_pair(fa, fb, fa.image_size, fb.image_size, mcfg, seed)
+    G = np.full((3, 3), np.nan) if pm.a_G_b is None else np.asarray(pm.a_G_b, np.float64)
+    return (
+        i,
+        j,
+        G,
+        pm.inliers_idx.astype(np.int32),
+        pm.tentative,
+        pm.accepted,
+        pm.reason,
+        (pm.seconds),
+    )
+
+
+def _worker_init() -> None:
+    _single_thread()
+
+
+class _Runner:
+    """Maps a task function over tasks, in order, in this process (``jobs`` = 1) or in a pool
+    of spawned processes, created on first use and shared by every phase."""
+
+    def __init__(self, jobs: int):
+        self.jobs = jobs
+        self.pool = None
+
+    def __enter__(self):
+        return self
+
+    def map(self, fn, tasks, *, single_thread: bool = False, chunksize: int = 4):
+        """``single_thread``: run this process's OpenCV/FAISS on one thread meanwhile (the
+        workers always are), so that no result can depend on the thread count."""
+        if self.jobs <= 1 or len(tasks) <= 1:
+            before = _single_thread() if single_thread else None
+            try:
+                yield from map(fn, tasks)
+            finally:
+                if before is not None:
+                    _restore_threads(before)
+            return
+        if self.pool is None:
+            # spawn, not fork: FAISS's OpenMP runtime does not survive a fork
+            ctx = multiprocessing.get_context("spawn")
+            self.pool = ctx.Pool(self.jobs, initializer=_worker_init)
+        yield from self.pool.imap(fn, tasks, chunksize=chunksize)
+
+    def __exit__(self, *exc):
+        if self.pool is not None:
+            if exc[0] is None:
+                self.pool.close()
+            else:
+                self.pool.terminate()
+            self.pool.join()
+        return False
+
+
+# --- the checkpoint of an interrupted run ------------------------------------------------
+
+
+class _Checkpoint:
+    """Chunks of verified pairs in ``WS/graph.partial/``, valid for one exact job."""
+
+    def __init__(self, folder: Path, key: str):
+        self.folder = folder
+        self.key = key
+        self.done: dict[tuple[int, int], tuple] = {}
+        self._pending: list[tuple] = []
+        self._next = 0
+        keyfile = folder / "key.txt"
+        if folder.is_dir():
+            if keyfile.is_file() and keyfile.read_text().strip() == key:
+                self._load()
+            else:
+                logger.info("%s belongs to another configuration or base: discarded", folder)
+                shutil.rmtree(folder)
+        if not folder.is_dir():
+            folder.mkdir(parents=True)
+            tmp = folder / ".key.tmp"
+            tmp.write_text(key)
+            os.replace(tmp, keyfile)
+
+    def _load(self) -> None:
+        for p in sorted(self.folder.glob("chunk_*.npz")):
+            with np.load(p, allow_pickle=False) as z:
+                off = z["offsets"]
+                for r in range(len(z["i"])):
+                    res = (
+                        int(z["i"][r]),
+                        int(z["j"][r]),
+                        z["G"][r],
+                        z["inl"][off[r] : off[r + 1]],
+                        int(z["tentative"][r]),
+                        bool(z["accepted"][r]),
+                        str(z["reason"][r]),
+                        float(z["seconds"][r]),
+                    )
+                    self.done[(res[0], res[1])] = res
+            self._next = max(self._next, int(p.stem.split("_")[1]) + 1)
+        if self.done:
+            logger.info("resuming: %d verified pairs read from %s", len(self.done), self.folder)
+
+    def add(self, res: tuple, every: int) -> None:
+        self.done[(res[0], res[1])] = res
+        self._pending.append(res)
+        if len(self._pending) >= every:
+            self.flush()
+
+    def flush(self) -> None:
+        if not self._pending:
+            return
+        rs = self._pending
+        lens = [len(r[3]) for r in rs]
+        arrays = {
+            "i": np.array([r[0] for r in rs], np.int64),
+            "j": np.array([r[1] for r in rs], np.int64),
+            "G": np.stack([r[2] for r in rs]),
+            "offsets": np.concatenate([[0], np.cumsum(lens)]).astype(np.int64),
+            "inl": np.concatenate([r[3] for r in rs]).reshape(-1, 2).astype(np.int32),
+            "tentative": np.array([r[4] for r in rs], np.int64),
+            "accepted": np.array([r[5] for r in rs], bool),
+            "reason": np.array([r[6] for r in rs], dtype=str),
+            "seconds": np.array([r[7] for r in rs], np.float64),
+        }
+        final = self.folder / f"chunk_{self._next:06d}.npz"
+        tmp = self.folder / f".chunk_{self._next:06d}.tmp.npz"
+        np.savez(tmp, **arrays)
+        os.replace(tmp, final)
+        self._next += 1
+        self._pending = []
+
+    def remove(self) -> None:
+        shutil.rmtree(self.folder, ignore_errors=True)
+
+
+# --- the stage ---------------------------------------------------------------------------
+
+
+def _ingest(ws: Workspace, images_dir: Path, **kwargs) -> None:
+    """``--images DIR``: ingest the folder as capture-base does, unless the base is already
+    that folder."""
+    from vismem.stages import capture_base
+
+    if ws.base.exists():
+        with open_artefact(ws.base, "vismem.base") as f:
+            record = yaml.safe_load(str(f.attrs.get("config_yaml", ""))) or {}
+        same = isinstance(record, dict) and record.get("images_dir") == str(images_dir)
+        if not same:
+            raise BadInput(
+                f"{ws.base} already exists and was not made from {images_dir}. Drop --images to "
+                "build the graph of that base, or choose another workspace (or rerun "
+                "`vismem capture-base --images DIR --overwrite`)."
+            )
+        logger.info("%s already holds the images of %s: reused", ws.base, images_dir)
+        return
+    capture_base.run_folder(ws.root, images_dir, **kwargs)
+
+
+def _features_current(path: Path, base_sha: str, config_yaml: str) -> bool:
+    if not path.exists():
+        return False
+    try:
+        with open_artefact(path, "vismem.features") as f:
+            inputs = json.loads(str(f.attrs.get("inputs_sha256", "{}")))
+            return inputs.get("base") == base_sha and str(f.attrs["config_yaml"]) == config_yaml
+    except BadInput:
+        return False
+
+
+def _graph_config_yaml(config) -> str:
+    """The resolved config stored in graph.h5: everything that changes its content (the
+    number of jobs does not, and is recorded under ``timing``)."""
+    plain = yaml.safe_load(config.to_yaml(["features", "matching", "graph", "index"]))
+    plain["graph"].pop("jobs", None)
+    return yaml.safe_dump(plain, sort_keys=False, default_flow_style=None)
+
+
+def run(
+    config,
+    workspace: Path,
+    *,
+    images_dir: Path | None = None,
+    intrinsics: Path | None = None,
+    fov_deg: float | None = None,
+    skip_bad: bool = False,
+    overwrite: bool = False,
+) -> Path:
+    """Build ``features.h5`` and ``graph.h5`` in ``workspace``; returns the graph's path."""
+    from vismem.base import read_base
+    from vismem.features import FEATURES_SCHEMA, read_features, write_features
+    from vismem.matching import check_homography  # noqa: F401  (import errors early)
+
+    t0 = time.perf_counter()
+    ws = Workspace(workspace)
+    check_writable(ws.graph, overwrite)
+    if images_dir is not None:
+        _ingest(ws, Path(images_dir), intrinsics=intrinsics, fov_deg=fov_deg, skip_bad=skip_bad)
+    elif not ws.base.exists():
+        raise BadInput(
+            f"{ws.base} does not exist. Make the base first with `vismem capture-base -w "
+            f"{ws.root} --config CONFIG` (or --images DIR), or pass --images DIR here."
+        )
+    base = read_base(ws.base)
+    base_sha = file_sha256(ws.base)
+    names = base.names
+    jobs = config.graph.jobs
+
+    with _Runner(jobs) as runner:
+        # 1. features
+        fyaml = config.to_yaml(["features"])
+        if not overwrite and _features_current(ws.features, base_sha, fyaml):
+            logger.info("%s is up to date: reused", ws.features)
+        else:
+            check_writable(ws.features, overwrite)
+            feats = {}
+            tasks = [(str(ws.base), nm, config.features) for nm in names]
+            b = bar("extract features", total=len(names))
+            try:
+                for name, ft in runner.map(_extract_task, tasks, chunksize=1):
+                    feats[name] = ft
+                    b.update()
+            finally:
+                b.close()
+            for nm in names:
+                if len(feats[nm]) == 0:
+                    logger.warning(
+                        "image %s has no interest point (blank or textureless?): it stays an "
+                        "isolated node of the graph",
+                        nm,
+                    )
+            with write_artefact(
+                ws.features,
+                FEATURES_SCHEMA,
+                config_yaml=fyaml,
+                inputs={"base": ws.base},
+                overwrite=True,
+            ) as f:
+                write_features(f, names, feats, config.features)
+        names_f, feats, _ = read_features(ws.features)
+        if names_f != names:
+            raise BadInput(
+                f"{ws.features} does not list the images of {ws.base}; pass --overwrite."
+            )
+
+        # 2. pairs
+        pairs, mode = select_pairs(names, feats, config)
+        gyaml = _graph_config_yaml(config)
+        key = text_sha256(
+            "\n".join([__version__, base_sha, gyaml, hashlib.sha256(pairs.tobytes()).hexdigest()])
+        )
+        ckpt = _Checkpoint(ws.root / "graph.partial", key)
+        todo = [(int(i), int(j)) for i, j in pairs if (int(i), int(j)) not in ckpt.done]
+        mcfg = config.matching
+        tasks = [
+            (str(ws.features), i, j, mcfg, pair_seed(config.graph.seed, i, j)) for i, j in todo
+        ]
+        b = bar("match pairs", total=len(pairs))
+        b.update(len(pairs) - len(todo))
+        try:
+            for res in runner.map(_match_task, tasks, single_thread=True, chunksize=4):
+                ckpt.add(res, config.graph.checkpoint_pairs)
+                b.update()
+        finally:
+            b.close()
+            with contextlib.suppress(Exception):
+                ckpt.flush()
+    results = [ckpt.done[(int(i), int(j))] for i, j in pairs]
+
+    # 3. graph.h5
+    with write_artefact(
+        ws.graph,
+        GRAPH_SCHEMA,
+        config_yaml=gyaml,
+        inputs={"base": ws.base, "features": ws.features},
+        overwrite=overwrite,
+    ) as f:
+        _write_graph(f, base, names, results, mode, config, jobs, time.perf_counter() - t0)
+    ckpt.remove()
+    logger.info("wrote %s", ws.graph)
+    return ws.graph
+
+
+def edge_rule_text(mcfg) -> str:
+    rule = f"inliers >= {mcfg.min_inliers} of a robust homography ({mcfg.homography_method}, "
+    rule += f"{mcfg.ransac_threshold_px:g} px)"
+    if mcfg.sanity_check:
+        rule += (
+            "; homography orientation-preserving, singular-value ratio >= "
+            f"{mcfg.min_singular_ratio:g}, frame area ratio within {mcfg.max_area_ratio:g}x"
+        )
+    return rule + "; weight = 1 / inliers"
+
+
+def _write_graph(f, base, names, results, mode, config, jobs, seconds) -> None:
+    n = len(names)
+    nodes = f.create_group("nodes")
+    write_str_list(nodes, "names", names)
+    nodes.create_dataset("image_size", data=np.array([base.size(nm) for nm in names], np.int64))
+    nodes.create_dataset("K", data=np.array([base.K[nm] for nm in names], np.float64))
+    f.attrs["edge_rule"] = edge_rule_text(config.matching)
+    f.attrs["pairs_mode"] = mode
+    f.attrs["min_inliers"] = config.matching.min_inliers
+    f.attrs["sanity_check"] = config.matching.sanity_check
+
+    acc = [r for r in results if r[5]]
+    Ks = np.array([base.K[nm] for nm in names], np.float64).reshape(n, 3, 3)
+    e = f.create_group("edges")
+    ei = np.array([r[0] for r in acc], np.int64)
+    ej = np.array([r[1] for r in acc], np.int64)
+    inl = np.array([len(r[3]) for r in acc], np.int64)
+    G = np.array([r[2] for r in acc], np.float64).reshape(-1, 3, 3)
+    H = np.array([np.linalg.inv(Ks[i]) @ g @ Ks[j] for i, j, g in zip(ei, ej, G, strict=True)])
+    e.create_dataset("i", data=ei)
+    e.create_dataset("j", data=ej)
+    e.create_dataset("inliers", data=inl)
+    e.create_dataset("weight", data=1.0 / np.maximum(inl, 1).astype(np.float64))
+    e.create_dataset("i_G_j", data=G)
+    e.create_dataset("i_H_j", data=H.reshape(-1, 3, 3))
+    e.create_dataset("match_offsets", data=np.concatenate([[0], np.cumsum(inl)]).astype(np.int64))
+    e.create_dataset(
+        "match_idx",
+        data=np.concatenate([r[3] for r in acc] or [np.zeros((0, 2))]).astype(np.int32),
+    )
+    e.attrs["note"] = (
+        "edge k joins nodes i[k] < j[k]; i_G_j maps pixels of image j into image i; "
+        "match_idx[match_offsets[k]:match_offsets[k+1]] = [keypoint in i, keypoint in j] "
+        "(indices into features.h5)"
+    )
+    p = f.create_group("pairs")
+    p.create_dataset("i", data=np.array([r[0] for r in results], np.int64))
+    p.create_dataset("j", data=np.array([r[1] for r in results], np.int64))
+    p.create_dataset("tentative", data=np.array([r[4] for r in results], np.int64))
+    p.create_dataset("inliers", data=np.array([len(r[3]) for r in results], np.int64))
+    p.create_dataset("accepted", data=np.array([r[5] for r in results], bool))
+    write_str_list(p, "reason", [r[6] for r in results])
+    import networkx as nx
+
+    g = nx.Graph()
+    g.add_nodes_from(range(n))
+    g.add_edges_from(zip(ei.tolist(), ej.tolist(), strict=True))
+    f.attrs["components"] = nx.number_connected_components(g)
+    # the only content that depends on the machine and the run
+    t = f.create_group("timing")
+    t.attrs["jobs"] = jobs
+    t.attrs["seconds"] = seconds
+    t.create_dataset("pair_seconds", data=np.array([r[7] for r in results], np.float64))
+
+
+def summary(path: Path, seconds: float | None = None) -> dict:
+    """The ``--json`` summary of a written graph."""
+    with open_artefact(path, GRAPH_SCHEMA) as f:
+        return {
+            "stage": "build-graph",
+            "graph": str(path),
+            "images": len(read_str_list(f["nodes"], "names")),
+            "pairs_tested": int(len(f["pairs"]["i"])),
+            "edges": int(len(f["edges"]["i"])),
+            "components": int(f.attrs["components"]),
+            "seconds": round(
+                float(seconds if seconds is not None else f["timing"].attrs["seconds"]), 3
+            ),
+        }

@@ -1,0 +1,124 @@
+"""Stage ``index``: the k-NN voting retrieval index over every base descriptor (paper §II-B).
+
+``run(config, workspace)`` builds ``index.h5`` from ``features.h5``: every base
+descriptor with its image id, the features config that produced them (a query
+must be described the same way) and, for approximate structures, the
+serialised FAISS index. ``open_index(path)`` loads it;
+``RetrievalIndex.query_image(image, top)`` extracts the query's descriptors with
+the stored features config and returns the images ranked by votes. ``query``
+answers ``vismem index --query`` without touching the workspace.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from vismem.artefacts import (
+    check_writable,
+    open_artefact,
+    read_str_list,
+    write_artefact,
+    write_str_list,
+)
+from vismem.errors import BadInput
+from vismem.features import FeatureConfig, extract, read_features
+from vismem.log import logger
+from vismem.options import from_mapping, to_plain
+from vismem.retrieval import IndexConfig, VoteIndex
+from vismem.workspace import Workspace
+
+INDEX_SCHEMA = "vismem.index"
+
+
+@dataclass
+class RetrievalIndex:
+    """``index.h5`` in memory: the vote index and the features config of its descriptors."""
+
+    votes: VoteIndex
+    features: FeatureConfig
+
+    @property
+    def names(self) -> list[str]:
+        return self.votes.names
+
+    def query_image(
+        self, image: np.ndarray, top: int | None = None, k: int | None = None
+    ) -> list[tuple[str, int]]:
+        """[(image name, votes), ...] most votes first (ties by name), for a query image."""
+        feats = extract(image, self.features)
+        return [(self.names[i], v) for i, v in self.votes.query(feats.descriptors, k, top)]
+
+
+def run(config, workspace: Path, *, overwrite: bool = False) -> Path:
+    """Build ``workspace/index.h5`` from ``features.h5``; returns its path."""
+    ws = Workspace(workspace)
+    check_writable(ws.index, overwrite)
+    names, feats, fcfg = read_features(ws.features)
+    cfg: IndexConfig = config.index
+    index = VoteIndex.build([feats[n].descriptors for n in names], names, cfg)
+    config_yaml = yaml.safe_dump(
+        {"features": to_plain(fcfg), "index": to_plain(cfg)},
+        sort_keys=False,
+        default_flow_style=None,
+    )
+    with write_artefact(
+        ws.index,
+        INDEX_SCHEMA,
+        config_yaml=config_yaml,
+        inputs={"features": ws.features},
+        overwrite=overwrite,
+    ) as f:
+        write_str_list(f, "names", names)
+        f.attrs["kind"] = cfg.kind
+        f.attrs["descriptor_kind"] = fcfg.kind
+        f.attrs["metric"] = "hamming" if index.is_binary else "l2"
+        f.attrs["vote_rule"] = (
+            f"each query descriptor votes for the images of its {cfg.k_votes} nearest base "
+            + ("descriptors, once per image" if cfg.one_vote_per_image else "descriptors")
+            + "; most votes first, ties by name"
+        )
+        for key, arr in index.to_arrays().items():
+            f.create_dataset(key, data=arr)
+    logger.info("indexed %d descriptors of %d images into %s", len(index), len(names), ws.index)
+    return ws.index
+
+
+def open_index(path: Path) -> RetrievalIndex:
+    """Load ``index.h5`` (checks schema and version)."""
+    with open_artefact(path, INDEX_SCHEMA) as f:
+        names = read_str_list(f, "names")
+        plain = yaml.safe_load(str(f.attrs["config_yaml"])) or {}
+        arrays = {k: f[k][()] for k in ("descriptors", "image_ids", "faiss_index") if k in f}
+    fcfg = from_mapping(FeatureConfig, plain.get("features", {}), "features")
+    icfg = from_mapping(IndexConfig, plain.get("index", {}), "index")
+    return RetrievalIndex(VoteIndex.from_arrays(arrays, names, icfg), fcfg)
+
+
+def query(workspace: Path, images: list[Path], *, top: int = 5) -> list[dict]:
+    """Answer queries against ``workspace/index.h5`` without writing anything."""
+    from vismem.imageio import read_image
+
+    if not images:
+        raise BadInput("--query needs at least one image file.")
+    index = open_index(Workspace(workspace).index)
+    out = []
+    for p in images:
+        ranked = index.query_image(read_image(Path(p)), top=top)
+        out.append({"query": str(p), "results": [{"image": n, "votes": v} for n, v in ranked]})
+    return out
+
+
+def summary(path: Path) -> dict:
+    """The ``--json`` summary of a written index."""
+    with open_artefact(path, INDEX_SCHEMA) as f:
+        return {
+            "stage": "index",
+            "index": str(path),
+            "images": len(read_str_list(f, "names")),
+            "descriptors": int(f["descriptors"].shape[0]),
+            "kind": str(f.attrs["kind"]),
+        }
