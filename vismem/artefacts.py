@@ -38,6 +38,11 @@ SCHEMAS: dict[str, tuple[int, str]] = {
 }
 
 
+#: the command line that runs the current stage, stored in every artefact it writes
+#: (the CLI sets it; library callers may leave it empty)
+command_line = ""
+
+
 def file_sha256(path: Path, chunk: int = 1 << 20) -> str:
     """Hex sha256 of a file's bytes."""
     h = hashlib.sha256()
@@ -90,6 +95,7 @@ def write_artefact(
             f.attrs["config_yaml"] = config_yaml
             f.attrs["config_sha256"] = text_sha256(config_yaml)
             f.attrs["inputs_sha256"] = json.dumps(input_hashes, sort_keys=True)
+            f.attrs["command"] = command_line
             yield f
         with open(tmp, "rb") as fh:
             os.fsync(fh.fileno())

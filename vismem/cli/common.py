@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import logging
+import shlex
 import sys
 import textwrap
 from collections.abc import Callable
@@ -17,7 +18,7 @@ from typing import Annotated
 
 import typer
 
-from vismem import progress
+from vismem import artefacts, progress
 from vismem.errors import TaskFailed, VismemError
 from vismem.log import logger
 
@@ -85,6 +86,7 @@ def execute(
     summary is logged on stderr.
     """
     _setup_logging(verbose, quiet)
+    artefacts.command_line = shlex.join(["vismem", *sys.argv[1:]])
     progress.set_enabled(not (json_out or quiet))
     try:
         summary = work()
