@@ -372,7 +372,7 @@ def _attrs_of(file: Path, schema: str) -> dict:
 def _stored_command(attrs: dict) -> str | None:
     for key in ("command", "cli", "argv"):
         v = attrs.get(key)
-        if v is None:
+        if v is None or (isinstance(v, str) and not v):  # library callers store ""
             continue
         if isinstance(v, str) and v.startswith("["):
             with contextlib.suppress(json.JSONDecodeError):
