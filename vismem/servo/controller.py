@@ -275,6 +275,23 @@ def _polygon_overlap(poly: np.ndarray, w: int, h: int) -> float:
     return float(min(1.0, max(0.0, inter / area)))
 
 
+def appearance_ok(
+    t_G_i: np.ndarray, uv_i: np.ndarray, cfg: PotentialConfig
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The visibility rule against grazing views, for points ``uv_i`` (n, 2) of path image i.
+
+    Returns (uv_t (n, 2) their transfer by ``t_G_i``, ok (n,), w (n,)): ok when
+    the point maps in front of the camera and the Jacobian J of the transfer
+    there has a local scale sqrt|det J| within [min_local_scale,
+    max_local_scale] and an anisotropy σ_min/σ_max ≥ min_anisotropy.
+    """
+    out, J, w = homography_jacobians(t_G_i, uv_i)
+    s, a = local_scale(J)
+    ok = (w > 0) & (s >= cfg.min_local_scale) & (s <= cfg.max_local_scale)
+    ok &= a >= cfg.min_anisotropy
+    return out, ok, w
+
+
 class PotentialController:
     """The paper's controller; call :meth:`step` with each new camera image.
 
@@ -371,13 +388,7 @@ class PotentialController:
         return self.path.images[i].points_uv[self.pos[i, g]]
 
     def _scale_ok(self, i: int, uv_i: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Transfer by t_G_i, and whether each point passes the visibility (scale) rule."""
-        out, J, w = homography_jacobians(self.G[i], uv_i)
-        s, a = local_scale(J)
-        c = self.cfg
-        ok = (w > 0) & (s >= c.min_local_scale) & (s <= c.max_local_scale)
-        ok &= a >= c.min_anisotropy
-        return out, ok, w
+        return appearance_ok(self.G[i], uv_i, self.cfg)
 
     def _init(self, image: np.ndarray) -> None:
         h, w = image.shape[:2]

@@ -1,0 +1,197 @@
+"""The paper's controller closed on rendered images: convergence, and the four failure modes of
+DESIGN.md §3 reproduced with the naive choice and removed by the fix."""
+
+from __future__ import annotations
+
+from functools import cache
+
+import numpy as np
+import pytest
+from servo_fixtures import SMALL_TASK, U_TASK, make_path, pose
+
+from vismem.servo.controller import PotentialConfig, PotentialController, appearance_ok
+from vismem.servo.loop import LoopConfig, pose_error, run_closed_loop
+from vismem.sim.camera import look_down_pose, plane_homography
+from vismem.sim.robot import FreeCamera
+
+N_M = PotentialConfig().n_m
+#: the paper's law as printed: plain weights, no appearance term, no grazing rule
+NAIVE = dict(
+    dof_weights=(1.0,) * 6,
+    appearance_gain=0.0,
+    min_local_scale=0.0,
+    max_local_scale=1e9,
+    min_anisotropy=0.0,
+)
+
+
+@cache
+def _path(name: str, rotate: tuple[int, ...] = ()):
+    task = {
+        "small": SMALL_TASK,
+        "u": U_TASK,
+        "line": [(-0.16, -0.14), (0.0, -0.14), (0.16, -0.14)],
+    }[name]
+    return make_path([pose(x, y) for x, y in task], rotate_images=rotate)
+
+
+def _run(sp, cfg=None, robot=None, loop=None):
+    robot = robot or FreeCamera(sp.poses[0])
+    outs = []
+    res = run_closed_loop(
+        sp.path, cfg or PotentialConfig(), robot, sp.renderer, loop or LoopConfig(max_steps=1500),
+        sp.poses[-1], np.random.default_rng(0), progress=lambda k, o: outs.append(o),
+    )  # fmt: skip
+    return res, outs
+
+
+def _switch(res, outs, sp):
+    """(step, ground-truth distance to the goal in m) when the final law starts."""
+    ph = np.asarray(res.rows["phase"])
+    k = int(np.flatnonzero(ph == 1)[0])
+    return k, pose_error(res.rows["w_T_c"][k], sp.poses[-1])[0] / 1e3
+
+
+def _check_converged(res, outs, sp):
+    s = res.summary
+    assert s["converged"], s["reason"]
+    assert s["final_error_mm"] <= 1.0
+    assert s["final_error_deg"] <= 0.1
+    # at every step, at least N_M points of the selected set are visible
+    assert min(o.n_visible_selected for o in outs) >= N_M
+    assert s["min_visible"] >= N_M
+    assert s["max_tilt_deg"] <= 45.0
+    # the final law starts only near the goal: ψN mostly in view, or nothing left to attract
+    k, dist = _switch(res, outs, sp)
+    o = outs[k]
+    assert o.overlap_N >= PotentialConfig().final_switch_overlap or o.n_attracted == 0
+    assert dist < 0.2
+
+
+def test_closed_loop_free_camera_small_task():
+    sp = _path("small")
+    res, outs = _run(sp)
+    _check_converged(res, outs, sp)
+    # the principal point's trajectory in ψ0 starts at the principal point
+    np.testing.assert_allclose(res.rows["pp_in_psi0"][0], sp.renderer.K[:2, 2], atol=0.5)
+    # ... and ends where ψN's principal point is in ψ0 (true homography, for checking only)
+    K = sp.renderer.K
+    G0N = plane_homography(K, sp.poses[0], K, sp.poses[-1])
+    end = G0N @ np.r_[K[:2, 2], 1.0]
+    np.testing.assert_allclose(res.rows["pp_in_psi0"][-1], end[:2] / end[2], atol=2.0)
+    # the artefact's data model
+    rec = res.to_record()
+    from vismem.run_io import STEP_KEYS, SUMMARY_KEYS
+
+    assert set(STEP_KEYS) - {"q"} <= set(rec.steps)
+    assert set(SUMMARY_KEYS) <= set(rec.summary)
+    T = res.steps
+    assert rec.steps["visible_per_image"].shape == (T, sp.path.N + 1)
+    assert rec.steps["timing_ms"].shape == (T, 5)
+    assert rec.w_T_c.shape == (T, 4, 4)
+
+
+def test_stall_naive_choice_stops_fix_converges():
+    """DESIGN.md §3 'Stall': ψ0 and ψ2 share nothing; once M_0 is inside C_free the naive
+    law has no force. Attracting the next set, predicted by composition, removes it."""
+    sp = _path("line")
+    res, outs = _run(sp, PotentialConfig(next_set_min_outside=0))
+    assert not res.converged
+    assert res.reason.startswith("stall")
+    assert res.summary["path_length_m"] < 0.05  # the camera never left ψ0
+    assert all(o.i_star == 0 for o in outs)
+    res, outs = _run(sp)
+    assert res.converged, res.reason
+    assert res.summary["final_error_mm"] <= 1.0 and res.summary["final_error_deg"] <= 0.1
+
+
+def test_visibility_rule_rejects_grazing_views():
+    sp = _path("small")
+    cfg = PotentialConfig()
+    K = sp.renderer.K
+    im = sp.path.images[1]
+    w_T_i = sp.poses[1]
+    x, y = w_T_i[:3, 3][:2]
+    fractions = {}
+    for tilt in (0.0, 20.0, 55.0, 70.0):
+        # looking at the same plane point from 0.3 m along the tilted optical axis
+        t = np.radians(tilt)
+        c = (x, y - 0.3 * np.sin(t), 0.3 * np.cos(t))
+        w_T_t = look_down_pose(c, tilt_deg=tilt, tilt_azimuth_deg=90.0)
+        G = plane_homography(K, w_T_t, K, w_T_i)
+        uv, ok, w = appearance_ok(G, im.points_uv, cfg)
+        inside = (uv[:, 0] > 0) & (uv[:, 0] < 640) & (uv[:, 1] > 0) & (uv[:, 1] < 480) & (w > 0)
+        fractions[tilt] = ok[inside].mean()
+    assert fractions[0.0] == 1.0 and fractions[20.0] > 0.9
+    # the rule is local: at 55° only the points seen under less foreshortening pass
+    assert fractions[55.0] < 0.25
+    assert fractions[70.0] == 0.0
+    # scale: the same view from twice as high is not "visible" either
+    G = plane_homography(K, look_down_pose((x, y, 0.6)), K, w_T_i)
+    assert not appearance_ok(G, im.points_uv, cfg)[1].any()
+
+
+def test_grazing_views_naive_law_switches_far_fix_switches_near():
+    """DESIGN.md §3 'Grazing views': the law as printed climbs and tilts the camera to see the
+    far photos, and the final law then starts half a metre from the goal; with the visibility
+    rule, the costlier tilt/height motions and the appearance term it starts near ψN."""
+    sp = _path("u")
+    res, outs = _run(sp, PotentialConfig(**NAIVE))
+    _, dist = _switch(res, outs, sp)
+    assert dist > 0.3
+    assert res.summary["max_tilt_deg"] > 20.0
+    z = np.array([T[2, 3] for T in res.rows["w_T_c"]])
+    assert z.max() > 0.38
+    res, outs = _run(sp)
+    _check_converged(res, outs, sp)
+    assert res.summary["max_tilt_deg"] < 10.0
+    z = np.array([T[2, 3] for T in res.rows["w_T_c"]])
+    assert z.max() < 0.33
+
+
+def test_rotated_intermediate_images_leave_the_trajectory_unchanged():
+    """Paper §IV-B: turning the cameras of two intermediate images by 180° about their optical
+    axes changes nothing of the potential's trajectory."""
+    a, _ = _run(_path("u"))
+    b, _ = _run(_path("u", rotate=(1, 5)))
+    assert a.converged and b.converged
+    Pa = np.array([T[:3, 3] for T in a.rows["w_T_c"]])
+    Pb = np.array([T[:3, 3] for T in b.rows["w_T_c"]])
+    n = min(len(Pa), len(Pb))
+    assert np.max(np.linalg.norm(Pa[:n] - Pb[:n], axis=1)) < 0.01
+    assert abs(a.summary["rotation_deg"] - b.summary["rotation_deg"]) < 3.0
+
+
+def test_occluder_crossing_the_image_is_survived():
+    sp = _path("small")
+    loop = LoopConfig(max_steps=1500, occluder_start_s=2.0, occluder_duration_s=1.0)
+    res, outs = _run(sp, loop=loop)
+    assert res.converged, res.reason
+    assert res.summary["final_error_mm"] <= 1.0
+    # the occluder did hide points while it crossed
+    k0, k1 = int(2.0 / loop.dt_s), int(3.0 / loop.dt_s)
+    n = np.array([o.n_tracked for o in outs])
+    assert n[k0:k1].min() < 0.9 * n[k0 - 5]
+
+
+def test_blank_images_fail_as_lost():
+    sp = _path("small")
+    ctrl = PotentialController(sp.path, sp.renderer.K, PotentialConfig(max_blind_steps=5))
+    blank = np.full((480, 640), 128, np.uint8)
+    out = None
+    for _ in range(10):
+        out = ctrl.step(blank)
+        assert not np.any(out.twist)
+    assert out.status == "failed" and out.reason.startswith("lost")
+
+
+@pytest.mark.slow
+def test_closed_loop_ur5_small_task():
+    from vismem.sim.robot import RobotConfig, UR5Robot
+
+    sp = _path("small")
+    robot = UR5Robot(RobotConfig())
+    assert robot.reset(sp.poses[0]).ok
+    res, outs = _run(sp, robot=robot)
+    _check_converged(res, outs, sp)
+    assert np.asarray(res.rows["q"]).shape == (res.steps, 6)
