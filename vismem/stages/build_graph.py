@@ -432,9 +432,10 @@ def _features_current(path: Path, base_sha: str, config_yaml: str) -> bool:
 
 def _graph_config_yaml(config) -> str:
     """The resolved config stored in graph.h5: everything that changes its content (the
-    number of jobs does not, and is recorded under ``timing``)."""
+    number of jobs and the checkpoint size do not; jobs is recorded under ``timing``)."""
     plain = yaml.safe_load(config.to_yaml(["features", "matching", "graph", "index"]))
-    plain["graph"].pop("jobs", None)
+    for runtime_only in ("jobs", "checkpoint_pairs"):
+        plain["graph"].pop(runtime_only, None)
     return yaml.safe_dump(plain, sort_keys=False, default_flow_style=None)
 
 
