@@ -1,0 +1,150 @@
+"""index: retrieval of unseen views of the simulated scene, read-only queries, the artefact."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from vismem.base import read_base
+from vismem.cli.main import app
+from vismem.config import load_config
+from vismem.features import read_features
+from vismem.retrieval import VoteIndex
+from vismem.sim.camera import clip_convex, look_down_pose, plane_footprint, polygon_area
+from vismem.sim.render import Renderer
+from vismem.sim.scene import Scene
+from vismem.stages import build_graph, capture_base
+from vismem.stages import index as index_stage
+
+ROOT = Path(__file__).resolve().parents[1]
+PAPER = ROOT / "configs" / "paper.yaml"
+runner = CliRunner()
+
+
+def _invoke(*args):
+    return runner.invoke(app, [str(a) for a in args])
+
+
+@pytest.fixture(scope="module")
+def paper_ws(tmp_path_factory):
+    ws = tmp_path_factory.mktemp("paper_index")
+    cfg = load_config(PAPER)
+    capture_base.run_simulated(cfg, ws)
+    build_graph.run(cfg, ws)
+    index_stage.run(cfg, ws)
+    return ws
+
+
+def _photo_area(scene: Scene, P: np.ndarray) -> float:
+    total = 0.0
+    for Q in scene.photo_polygons():
+        J = clip_convex(P, Q)
+        total += polygon_area(J) if len(J) >= 3 else 0.0
+    return total
+
+
+def test_top1_of_unseen_views_truly_overlaps(paper_ws):
+    """50 seeded random views of the scene (not in the base; any yaw, tilt up to 10°, heights
+    0.27–0.36 m, at least a quarter of the view on photos): the top-1 image shares
+    photographed area with the query for at least 95 % of them."""
+    cfg = load_config(PAPER)
+    scene = Scene.from_config(cfg.scene)
+    renderer = Renderer(scene, cfg.camera)
+    base = read_base(paper_ws / "base.h5")
+    index = index_stage.open_index(paper_ws / "index.h5")
+    K, size = cfg.camera.K, cfg.camera.size
+    rng = np.random.default_rng(2024)
+    hits, n = 0, 0
+    while n < 50:
+        w_T_c = look_down_pose(
+            (rng.uniform(-0.3, 0.3), rng.uniform(-0.2, 0.2), rng.uniform(0.27, 0.36)),
+            yaw_deg=rng.uniform(-180, 180),
+            tilt_deg=rng.uniform(0, 10),
+            tilt_azimuth_deg=rng.uniform(0, 360),
+        )
+        F = plane_footprint(K, w_T_c, *size)
+        if _photo_area(scene, F) < 0.25 * polygon_area(F):
+            continue
+        n += 1
+        name, votes = index.query_image(renderer.render(w_T_c), top=1)[0]
+        Fb = plane_footprint(base.K[name], base.ground_truth_w_T_c[name], *base.size(name))
+        both = clip_convex(F, Fb)
+        hits += len(both) >= 3 and _photo_area(scene, both) > 0.01 * polygon_area(F)
+    assert hits >= 48, hits
+
+
+def test_index_artefact_holds_every_descriptor(paper_ws):
+    names, feats, fcfg = read_features(paper_ws / "features.h5")
+    index = index_stage.open_index(paper_ws / "index.h5")
+    assert index.names == names and index.features == fcfg
+    assert len(index.votes) == sum(len(feats[n]) for n in names)
+    # the loaded index answers exactly as one built from the features
+    direct = VoteIndex.build([feats[n].descriptors for n in names], names)
+    q = feats[names[7]].descriptors[:300]
+    assert index.votes.query(q) == direct.query(q)
+    assert index.votes.query(q)[0][0] == 7
+
+
+def test_cli_query_is_read_only_and_json(tmp_path, paper_ws):
+    base = read_base(paper_ws / "base.h5")
+    files = []
+    for name in ("h0_r01_c01", "h0_r03_c05"):
+        p = tmp_path / f"{name}.png"
+        cv2.imwrite(str(p), base.images[name])
+        files.append((p, name))
+    before = {p.name: (p.stat().st_mtime_ns, p.stat().st_size) for p in paper_ws.iterdir()}
+    r = _invoke("index", "-w", paper_ws, "--query", files[0][0], files[1][0], "--top", "3",
+                "--json")  # fmt: skip
+    assert r.exit_code == 0, r.output
+    out = json.loads(r.stdout)
+    assert out["stage"] == "index" and [q["query"] for q in out["queries"]] == [
+        str(p) for p, _ in files
+    ]
+    for q, (_, name) in zip(out["queries"], files, strict=True):
+        assert len(q["results"]) == 3 and q["results"][0]["image"] == name
+        votes = [r["votes"] for r in q["results"]]
+        assert votes == sorted(votes, reverse=True)
+    after = {p.name: (p.stat().st_mtime_ns, p.stat().st_size) for p in paper_ws.iterdir()}
+    assert after == before
+    # human output: one line per query
+    r = _invoke("index", "-w", paper_ws, "--query", files[0][0])
+    assert r.exit_code == 0 and r.stdout.startswith(f"{files[0][0]}: h0_r01_c01 (")
+
+
+def test_cli_errors(tmp_path, paper_ws):
+    r = _invoke("index", "-w", tmp_path / "nothing")
+    assert r.exit_code == 2 and "build-graph" in r.stderr
+    r = _invoke("index", "-w", paper_ws, "--query")
+    assert r.exit_code == 2 and "at least one image" in r.stderr
+    r = _invoke("index", "-w", paper_ws, "--query", tmp_path / "missing.png")
+    assert r.exit_code == 2 and "missing.png" in r.stderr
+    r = _invoke("index", "-w", paper_ws)
+    assert r.exit_code == 2 and "--overwrite" in r.stderr
+
+
+@pytest.mark.parametrize("kind", ["orb", "paper"])
+def test_other_descriptors_through_the_pipeline(tmp_path, paper_ws, kind):
+    """orb (Hamming) and the paper's local-jet descriptors: graph edges and retrieval work."""
+    import shutil
+
+    ws = tmp_path / kind
+    ws.mkdir()
+    shutil.copy(paper_ws / "base.h5", ws / "base.h5")
+    cfg = load_config(PAPER)
+    cfg = cfg.replace("features", replace(cfg.features, kind=kind))
+    cfg = cfg.replace("graph", replace(cfg.graph, pairs="sequential", window=2))
+    build_graph.run(cfg, ws)
+    index_stage.run(cfg, ws)
+    g = build_graph.read_graph(ws / "graph.h5")
+    assert len(g.edge_i) >= 25  # of 67 neighbouring pairs, many share photos
+    index = index_stage.open_index(ws / "index.h5")
+    assert index.features.kind == kind
+    base = read_base(ws / "base.h5")
+    for name in ("h0_r00_c00", "h0_r02_c06", "h0_r04_c01"):
+        assert index.query_image(base.images[name], top=1)[0][0] == name
