@@ -13,6 +13,7 @@ path image, warped into the current view by the local affine approximation of
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import cv2
 import numpy as np
@@ -160,11 +161,22 @@ def _subpixel(r: np.ndarray, i: int, j: int) -> tuple[float, float]:
     return dx, dy
 
 
+@lru_cache(maxsize=16)
 def _grid(P: int) -> np.ndarray:
     """Offsets (P*P, 2) of a P×P patch's pixels from its centre, row-major, as (du, dv)."""
     c = (P - 1) / 2.0
     v, u = np.mgrid[0:P, 0:P]
-    return np.column_stack([u.ravel() - c, v.ravel() - c])
+    g = np.column_stack([u.ravel() - c, v.ravel() - c])
+    g.setflags(write=False)
+    return g
+
+
+@lru_cache(maxsize=16)
+def _pixel_grid(S: int) -> tuple[np.ndarray, np.ndarray]:
+    v, u = np.mgrid[0:S, 0:S].astype(np.float32)
+    v.setflags(write=False)
+    u.setflags(write=False)
+    return v, u
 
 
 def _sample(image: np.ndarray, coords: np.ndarray, P: int) -> np.ndarray:
@@ -234,7 +246,7 @@ def lk_align(
     pr[:] = full.reshape(rows, cols, S, S).transpose(0, 2, 1, 3)
     # the image around each estimate, integer-aligned (remap at integer coordinates copies)
     base = np.rint(p0) - cs
-    v, u = np.mgrid[0:S, 0:S]
+    v, u = _pixel_grid(S)
     mx = (base[:, 0, None, None] + u[None]).astype(np.float32)
     my = (base[:, 1, None, None] + v[None]).astype(np.float32)
     fx = np.zeros((rows * cols, S, S), np.float32)
@@ -314,9 +326,9 @@ def refine_entering_points(
     idx = np.flatnonzero(valid)
     if len(idx) == 0:
         return out, ok, score
-    S = P + 2 * (r + 3)
+    q = (r if search else int(np.ceil(cfg.lk_max_shift_px))) + 3
+    S = P + 2 * q
     tiles = warp_templates(path_image, uv_in_path[idx], J[idx], S)
-    q = r + 3
     tmpl = np.ascontiguousarray(tiles[:, q:-q, q:-q])
     textured = tmpl.astype(np.float32).std(axis=(1, 2)) >= cfg.min_texture
     p0 = uv_pred[idx].copy()

@@ -180,16 +180,24 @@ class PotentialConfig:
         8, doc="steps before a rejected entering point is tried again", min=0
     )
     anchor_per_step: int = option(
-        12, doc="tracked points re-aligned on their path image per step (against drift)", min=0
+        20,
+        doc="tracked points re-aligned on their path image per anchoring step (against KLT drift)",
+        min=0,
     )
+    anchor_every: int = option(2, doc="re-anchor every n-th step", min=1)
     max_fit_points: int = option(
         80,
         doc="points used by the least-squares fit of a direct t_G_i (all for t_G_N in the "
         "final phase)",
         min=4,
     )
+    anchor_search: bool = option(
+        False,
+        doc="re-anchoring searches by correlation first (as entries do); off: alignment only, "
+        "from the tracked position",
+    )
     anchor_per_step_final: int = option(
-        30, doc="tracked points re-aligned per step in the final phase", min=0
+        40, doc="tracked points re-aligned per anchoring step in the final phase", min=0
     )
     direct_window: tuple[int, int] = option(
         (0, 2),
@@ -363,6 +371,9 @@ class PotentialController:
         self.tracked_flag = np.zeros(U, bool)
         self.cooldown = np.full(U, -1, np.int64)
         self.G = [None] * (N + 1)
+        self._last_G = None
+        self._app = [None] * (N + 1)
+        self.n_inliers = np.zeros(N + 1, np.int64)
         self.H_src = np.zeros(N + 1, np.int8)
         self.normals = [np.asarray(cfg.normal_hint, float) / np.linalg.norm(cfg.normal_hint)] * (
             N + 1
@@ -387,8 +398,14 @@ class PotentialController:
     def _path_uv(self, i: int, g: np.ndarray) -> np.ndarray:
         return self.path.images[i].points_uv[self.pos[i, g]]
 
-    def _scale_ok(self, i: int, uv_i: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        return appearance_ok(self.G[i], uv_i, self.cfg)
+    def _transfer(self, i: int) -> tuple[np.ndarray, np.ndarray]:
+        """All points of ψ_i in the current image by t_G_i and the visibility rule, (n_i, 2),
+        (n_i,): computed once per step and image."""
+        c = self._app[i]
+        if c is None:
+            uv, ok, _ = appearance_ok(self.G[i], self.path.images[i].points_uv, self.cfg)
+            c = self._app[i] = (uv, ok)
+        return c
 
     def _init(self, image: np.ndarray) -> None:
         h, w = image.shape[:2]
@@ -461,6 +478,7 @@ class PotentialController:
         hi = min(N, self.i_star + 1 + cfg.direct_window[1])
         wanted = set(range(lo, hi + 1)) | {N}
         self.G = [None] * (N + 1)
+        self._app = [None] * (N + 1)
         self.H_src = np.zeros(N + 1, np.int8)
         self.n_inliers = np.zeros(N + 1, np.int64)
         outlier = np.zeros(len(self.trk_g), bool)
@@ -502,8 +520,7 @@ class PotentialController:
             m = rows >= 0
             if not m.any() or self.G[i] is None:
                 continue
-            _, ok, _ = self._scale_ok(i, self.path.images[i].points_uv[rows[m]])
-            vis[np.flatnonzero(m), i] = ok
+            vis[np.flatnonzero(m), i] = self._transfer(i)[1][rows[m]]
         return vis
 
     def _anchor(self, image: np.ndarray) -> None:
@@ -512,32 +529,45 @@ class PotentialController:
         if n == 0:
             return
         budget = cfg.anchor_per_step if self.phase == "potential" else cfg.anchor_per_step_final
+        if self._k % cfg.anchor_every:
+            return
         if self.phase == "final" and self.H_src[self.N] == H_DIRECT:
             # the final law reads t_H_N: locate ψN's points on ψN's own templates, so that at
             # the goal (current image = ψN) they sit exactly on their ψN coordinates
             inN = self.pos[self.N, self.trk_g] >= 0
             self.trk_src[inN] = self.N
-        order = np.argsort(self.trk_anchor, kind="stable")[:budget]
-        # anchor each on a directly estimated image holding it (its entry image if possible)
-        for i in np.unique(self.trk_src[order]):
-            sel = order[self.trk_src[order] == i]
-            j = int(i)
-            if self.G[j] is None or self.H_src[j] != H_DIRECT:
-                alt = [l for l in range(self.N + 1) if self.H_src[l] == H_DIRECT]
-                cand = [l for l in alt if np.all(self.pos[l, self.trk_g[sel]] >= 0)]
-                if not cand:
-                    self.trk_anchor[sel] = self._k
-                    continue
-                j = cand[-1]
-                self.trk_src[sel] = j
-            uv_i = self._path_uv(j, self.trk_g[sel])
-            uv, ok, _ = refine_entering_points(
-                image, self.trk_uv[sel], self.path.images[j].image, uv_i, self.G[j], cfg.tracker
-            )
-            self.trk_uv[sel[ok]] = uv[ok]
-            self.trk_fail[sel[ok]] = 0
-            self.trk_fail[sel[~ok]] += 1
-            self.trk_anchor[sel] = self._k
+        if budget <= 0:
+            return
+        # the points anchored longest ago that share the oldest one's path image: one batch
+        oldest = int(np.argmin(self.trk_anchor))
+        j = int(self.trk_src[oldest])
+        if self.H_src[j] != H_DIRECT:
+            # re-source the point on a directly estimated image that holds it
+            holders = [
+                l for l in range(self.N + 1)
+                if self.H_src[l] == H_DIRECT and self.pos[l, self.trk_g[oldest]] >= 0
+            ]  # fmt: skip
+            if not holders:
+                self.trk_anchor[oldest] = self._k
+                return
+            j = holders[-1]
+            self.trk_src[oldest] = j
+        same = np.flatnonzero(self.trk_src == j)
+        sel = same[np.argsort(self.trk_anchor[same], kind="stable")[:budget]]
+        uv_i = self._path_uv(j, self.trk_g[sel])
+        uv, ok, _ = refine_entering_points(
+            image,
+            self.trk_uv[sel],
+            self.path.images[j].image,
+            uv_i,
+            self.G[j],
+            cfg.tracker,
+            search=cfg.anchor_search,
+        )
+        self.trk_uv[sel[ok]] = uv[ok]
+        self.trk_fail[sel[ok]] = 0
+        self.trk_fail[sel[~ok]] += 1
+        self.trk_anchor[sel] = self._k
         bad = self.trk_fail >= 3
         if bad.any():
             self._keep_tracked(~bad)
@@ -561,7 +591,9 @@ class PotentialController:
             if not free.any():
                 continue
             g = g[free]
-            uv, ok, _ = self._scale_ok(i, self.path.images[i].points_uv[self.pos[i, g]])
+            uv_all, ok_all = self._transfer(i)
+            rows = self.pos[i, g]
+            uv, ok = uv_all[rows], ok_all[rows]
             assigned[g] = True  # the preferred image decides, even if the point is not visible
             ok &= self._in_C_free(uv)
             if ok.any():
@@ -591,7 +623,8 @@ class PotentialController:
     def _decompose(self, i: int):
         H = euclidean_from_pixel(self.G[i], self.K, self.K_path[i])
         rows = self.pos[i, self.trk_g]
-        m = rows >= 0
+        m = np.flatnonzero(rows >= 0)
+        m = m[np.linspace(0, len(m) - 1, min(len(m), 16)).round().astype(np.int64)] if len(m) else m
         xy_b = pixel_to_normalised(self.K_path[i], self.path.images[i].points_uv[rows[m]])
         xy_a = pixel_to_normalised(self.K, self.trk_uv[m])
         dec = decompose_homography(H, xy_b if len(xy_b) else None, self.normals[i], xy_a)
@@ -671,18 +704,29 @@ class PotentialController:
         self._homographies()
         t2 = time.perf_counter()
         if not np.any(self.H_src == H_DIRECT):
+            # blind (e.g. an occluder hides the view): stop, and keep predicting with the last
+            # homographies (the camera does not move) so the points can enter again
             self._blind += 1
-            tm.update(track=(t1 - t0) * 1e3, homographies=(t2 - t1) * 1e3, control=0.0)
+            if self._last_G is not None:
+                self.G = list(self._last_G)
+                self._app = [None] * (N + 1)
+                self._enter(image_t)
+            t3 = time.perf_counter()
+            tm.update(track=(t1 - t0 + t3 - t2) * 1e3, homographies=(t2 - t1) * 1e3, control=0.0)
             if self._blind > cfg.max_blind_steps:
                 self.status = "failed"
                 self.reason = (
                     f"lost: no path image has {cfg.n_h} tracked points for {self._blind} steps"
                 )
             self._k += 1
+            self.H_src = np.zeros(N + 1, np.int8)
             return self._record(np.zeros(6), np.zeros(6), np.nan, 0, 0, np.nan, np.nan, 0.0, tm)
         self._blind = 0
-        # 3. re-anchoring, visibility, removal, entries
+        self._last_G = list(self.G)
+        # 3. re-anchoring, entries, then visibility and removal
         self._anchor(image_t)
+        self._enter(image_t)
+        t3 = time.perf_counter()
         inside = self._in_C_free(self.trk_uv)
         vis = self._visibility()
         keep = inside & vis.any(axis=1)
@@ -690,9 +734,6 @@ class PotentialController:
         keep &= self.latest[self.trk_g] >= self.i_star
         self._keep_tracked(keep)
         vis = vis[keep]
-        t3 = time.perf_counter()
-        self._enter(image_t)
-        vis = self._visibility()
         t4 = time.perf_counter()
         # 4. i*: the largest i whose M_i has >= N_M visible points
         counts = np.array([int(np.sum(vis[:, i] & self.in_M[i, self.trk_g])) for i in range(N)])
@@ -775,8 +816,8 @@ class PotentialController:
         twist = np.r_[cfg.plane_distance_m * twist_s[:3], twist_s[3:]]
         t5 = time.perf_counter()
         tm.update(
-            track=(t1 - t0 + t4 - t3) * 1e3,
-            homographies=(t3 - t1) * 1e3,
+            track=(t1 - t0 + t3 - t2) * 1e3,
+            homographies=(t2 - t1 + t4 - t3) * 1e3,
             control=(t5 - t4) * 1e3,
         )
         n_sel = (
