@@ -1,0 +1,134 @@
+"""The paper's two experiments (§IV) on a small task: the three methods from the same view.
+
+A (Fig. 6, 7): the principal point's path projected into ψ0 (``pp_path_length_px``) is
+shorter for the proposed method than for both baselines.
+B (Fig. 8): with two intermediate path images replaced by their 180° in-plane rotations
+(plan-path's ``apply_rotations``), the proposed method's 3D trajectory stays nearly the
+same (mean distance ≤ 1 % of the path length, trajectories compared after arc-length
+resampling), while the baselines make the useless rotations (or fail trying).
+
+The task: a U-turn of five views over the default scene (down the left column, along
+the bottom row, up into the right column), the free camera, ψ0's pose as the start.
+"""
+
+from __future__ import annotations
+
+import copy
+
+import numpy as np
+import pytest
+from servo_fixtures import make_path, pose
+
+from vismem.servo.baselines import make_baseline
+from vismem.servo.controller import PotentialConfig, PotentialController
+from vismem.servo.loop import LoopConfig, run_closed_loop
+from vismem.sim import FreeCamera
+from vismem.stages.plan_path import apply_rotations
+
+#: a short U-turn over the default scene (x, y in metres, 0.3 m above the plane)
+U_TURN = [(-0.24, 0.05), (-0.21, -0.09), (-0.05, -0.14), (0.12, -0.14), (0.23, -0.04)]
+ROTATED = {1: 180.0, 3: 180.0}  # images b and d
+METHODS = ("potential", "ibvs-sequential", "ibvs-switching")
+
+
+def _run(path, sp, method):
+    shared = PotentialConfig()
+    loop = LoopConfig(max_steps=4000)
+    if method == "potential":
+        ctrl = PotentialController(path, sp.renderer.K, shared)
+    else:
+        ctrl = make_baseline(method, path, sp.renderer.K, None, shared, loop.dt_s)
+    return run_closed_loop(
+        path, shared, FreeCamera(sp.poses[0]), sp.renderer, loop, sp.poses[-1], controller=ctrl
+    )
+
+
+@pytest.fixture(scope="module")
+def task():
+    return make_path([pose(x, y) for x, y in U_TURN])
+
+
+@pytest.fixture(scope="module")
+def runs_A(task):
+    return {m: _run(task.path, task, m) for m in METHODS}
+
+
+@pytest.fixture(scope="module")
+def rotated_path(task):
+    path = copy.deepcopy(task.path)
+    gt = [p.copy() for p in task.poses]
+    apply_rotations(path, [im.point_ids.copy() for im in path.images], ROTATED, gt)
+    return path
+
+
+@pytest.fixture(scope="module")
+def runs_B(task, rotated_path):
+    return {m: _run(rotated_path, task, m) for m in METHODS}
+
+
+def _positions(res) -> np.ndarray:
+    return np.array([T[:3, 3] for T in res.rows["w_T_c"]])
+
+
+def resample_by_arc_length(P: np.ndarray, n: int = 500) -> tuple[np.ndarray, float]:
+    """``n`` points equally spaced along the polyline ``P`` (m, 3), and its length."""
+    s = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(P, axis=0), axis=1))]
+    u = np.linspace(0.0, s[-1], n)
+    return np.column_stack([np.interp(u, s, P[:, k]) for k in range(P.shape[1])]), float(s[-1])
+
+
+def test_resampling_is_by_arc_length():
+    P = np.array([[0.0, 0, 0], [1, 0, 0], [1, 0, 0], [1, 3, 0]])  # a repeated point too
+    Q, length = resample_by_arc_length(P, 5)
+    assert length == pytest.approx(4.0)
+    assert np.allclose(Q, [[0, 0, 0], [1, 0, 0], [1, 1, 0], [1, 2, 0], [1, 3, 0]])
+
+
+def test_experiment_A_every_method_converges(runs_A):
+    for m, res in runs_A.items():
+        assert res.converged, (m, res.reason)
+        assert res.summary["final_error_mm"] <= 1.0, m
+        assert res.summary["final_error_deg"] <= 0.1, m
+
+
+def test_experiment_A_potential_shorter_than_sequential(runs_A):
+    pp = {m: r.summary["pp_path_length_px"] for m, r in runs_A.items()}
+    assert pp["potential"] < pp["ibvs-sequential"], pp
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="measured on this task: potential 1209 px, ibvs-switching 1192 px "
+    "(switch_min_fraction 0.5); switching is longer only from a fraction of ~0.65 up",
+)
+def test_experiment_A_potential_shorter_than_switching(runs_A):
+    pp = {m: r.summary["pp_path_length_px"] for m, r in runs_A.items()}
+    assert pp["potential"] < pp["ibvs-switching"], pp
+
+
+def test_experiment_B_potential_trajectory_invariant(runs_A, runs_B):
+    a, b = runs_A["potential"], runs_B["potential"]
+    assert b.converged, b.reason
+    A, length = resample_by_arc_length(_positions(a))
+    B, _ = resample_by_arc_length(_positions(b))
+    mean_dist = float(np.mean(np.linalg.norm(A - B, axis=1)))
+    assert mean_dist <= 0.01 * length, (mean_dist, length)
+    # nor does it turn more
+    assert b.summary["rotation_deg"] <= a.summary["rotation_deg"] + 5.0
+
+
+def test_experiment_B_baselines_make_the_useless_rotations(runs_A, runs_B):
+    # ibvs-sequential follows its plan through both rotated views: 4 half-turns more
+    a, b = runs_A["ibvs-sequential"], runs_B["ibvs-sequential"]
+    assert b.converged, b.reason
+    assert b.summary["rotation_deg"] >= a.summary["rotation_deg"] + 4 * 170.0
+    # ibvs-switching: plain IBVS towards a view turned by 180° retreats along the optical
+    # axis until the points are lost (the run fails; a run that got through would have had
+    # to turn, i.e. traverse more rotation)
+    a, b = runs_A["ibvs-switching"], runs_B["ibvs-switching"]
+    if b.converged:
+        assert b.summary["rotation_deg"] > a.summary["rotation_deg"] + 90.0
+    else:
+        assert b.reason.startswith(("lost", "stall", "robot", "max steps")), b.reason
+        z = _positions(b)[:, 2]
+        assert z.max() > z[0] + 0.1  # the retreat
