@@ -131,6 +131,8 @@ def test_plan_of_a_rotated_image_turns_by_180(sp_rot):
         assert abs(tu[2]) / np.linalg.norm(tu) > 0.999
         assert segs[i].duration_s == pytest.approx(180.0 / 15.0, rel=0.01)
     assert np.degrees(np.linalg.norm(segs[2].theta_u)) < 1.0
+    # the half turn back is planned the other way round: the wrist unwinds
+    assert np.degrees(abs(segs[0].theta_u[2] + segs[1].theta_u[2])) < 1.0
 
 
 # --------------------------------------------------------------------------- closed loops
@@ -188,6 +190,9 @@ def test_180_degree_rotation_sequential_turns_switching_retreats(sp_rot, runs_ro
     assert seq.summary["rotation_deg"] == pytest.approx(360.0, abs=5.0)
     k, e_mm, e_deg = _closest(seq.rows["w_T_c"], gt[1])  # the rotated ψ1 is reached
     assert e_mm <= 1.0 and e_deg <= 0.3, (e_mm, e_deg)
+    W = np.array(seq.rows["w_T_c"])
+    yaw = np.degrees(np.unwrap(np.arctan2(W[:, 1, 0], W[:, 0, 0])))
+    assert np.abs(yaw - yaw[0]).max() == pytest.approx(180.0, abs=5.0)  # there and back
     sw, sw_ctrl = runs_rot["ibvs-switching"]
     assert not sw.converged
     assert sw.reason.startswith("lost"), sw.reason

@@ -90,6 +90,9 @@ from vismem.servo.controller import (
 
 Interaction = Literal["current", "desired", "mean"]
 
+#: rotations within this of a half turn may be planned either way round (rad)
+HALF_TURN_TIE_RAD = math.radians(1.0)
+
 
 # --------------------------------------------------------------------------- options
 @dataclass(frozen=True)
@@ -252,16 +255,28 @@ def plan_segments(
     Each ``i_H_{i+1}`` is decomposed (visibility test on the points of M_i in
     both images, normal nearest the hint); the duration is the longest of the
     translation ``|t/d| d̂`` at ``linear_speed_mps``, the rotation angle at
-    ``angular_speed_deg_s`` and ``min_duration_s``.
+    ``angular_speed_deg_s`` and ``min_duration_s``. A rotation of (within 1° of) a half
+    turn is planned the way round that unwinds the turn about the optical axis planned
+    so far (a 180° image and the next one turn back, not on: a UR5's wrist has ±2π).
     """
     segs = []
     w = math.radians(angular_speed_deg_s)
+    turned = 0.0  # planned turn about the optical axis so far, rad
     for i, pr in enumerate(path.pairs):
         a, b = path.images[i], path.images[i + 1]
         xy_a = pixel_to_normalised(a.K, a.points_uv[np.asarray(pr.idx_i, np.int64)])
         xy_b = pixel_to_normalised(b.K, b.points_uv[np.asarray(pr.idx_ip1, np.int64)])
         dec = decompose_homography(pr.i_H_ip1, xy_b, normal_hint, xy_a)
         tu = theta_u(dec.R)
+        theta = float(np.linalg.norm(tu))
+        if theta > math.pi - HALF_TURN_TIE_RAD:
+            # a half turn can go either way round (exactly so for experiment B's images):
+            # take the way that unwinds the turns planned so far, so that a wrist with a
+            # limited range (UR5: ±2π) does not wind up over the path
+            other = tu * (1.0 - 2.0 * math.pi / theta)
+            if abs(turned + other[2]) < abs(turned + tu[2]):
+                tu = other
+        turned += float(tu[2])
         T = max(
             float(np.linalg.norm(dec.t_over_d)) * d_hat_m / linear_speed_mps,
             float(np.linalg.norm(tu)) / w,
