@@ -30,6 +30,16 @@ SECTIONS: dict[str, tuple[str, str, str]] = {
     "plan": ("vismem.stages.plan_path", "PlanConfig", "linking request images, the path"),
     "task": ("vismem.stages.plan_path", "TaskConfig", "the simulated task's initial/desired views"),
     "servo": ("vismem.servo.controller", "PotentialConfig", "the visibility-potential controller"),
+    "ibvs_sequential": (
+        "vismem.servo.baselines",
+        "IBVSSequentialConfig",
+        "baseline [18]: planned trajectory between path images, IBVS tracking",
+    ),
+    "ibvs_switching": (
+        "vismem.servo.baselines",
+        "IBVSSwitchingConfig",
+        "baseline: IBVS to the next path image, switching early",
+    ),
     "loop": ("vismem.servo.loop", "LoopConfig", "the simulated closed loop"),
     "robot": ("vismem.sim.robot", "RobotConfig", "the robot carrying the camera"),
 }

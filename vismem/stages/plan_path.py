@@ -19,13 +19,14 @@ from pathlib import Path
 import cv2
 import networkx as nx
 import numpy as np
+import yaml
 
-from vismem.artefacts import check_writable, write_artefact
+from vismem.artefacts import check_writable, open_artefact, write_artefact
 from vismem.config import Config, config_from_yaml
 from vismem.errors import BadInput, ConfigError, TaskFailed
 from vismem.geometry import apply_homography, euclidean_from_pixel, refine_homography
 from vismem.log import logger
-from vismem.options import option
+from vismem.options import from_mapping, option
 from vismem.path import ImagePath, PathImage, PathPair
 from vismem.path_io import write_path
 from vismem.sim.views import ViewSpec
@@ -338,8 +339,10 @@ def run(
 ) -> Path:
     """Plan the image path of a task into ``workspace/paths/<task>.h5`` and return its path."""
     from vismem.base import read_base
-    from vismem.stages import build_graph as bg
-    from vismem.stages import index as idx_stage
+    from vismem.features import extract, read_features
+    from vismem.matching import MatchConfig, match_pair
+    from vismem.stages.build_graph import read_graph
+    from vismem.stages.index import open_index
 
     ws = Workspace(workspace)
     rotations = config.plan.rotations()
@@ -354,10 +357,13 @@ def run(
     check_writable(out, overwrite)
 
     base = read_base(ws.base)
-    features = bg.read_features(ws.features)
-    graph = bg.read_graph(ws.graph)
-    index = idx_stage.load_index(ws.index)
-    feature_cfg, match_cfg = features.config, graph.match_config
+    _, base_features, feature_cfg = read_features(ws.features)
+    graph = read_graph(ws.graph)
+    index = open_index(ws.index)
+    # the request images are matched exactly as build-graph matched the base
+    with open_artefact(ws.graph, "vismem.graph") as f:
+        stored = yaml.safe_load(str(f.attrs["config_yaml"])) or {}
+    match_cfg = from_mapping(MatchConfig, stored.get("matching", {}), "matching")
 
     if simulated:
         req_init, req_des = simulated_requests(config, base.scene_yaml)
@@ -365,28 +371,27 @@ def run(
         req_init = file_request("initial", initial, intrinsics, fov_deg)
         req_des = file_request("desired", desired, intrinsics, fov_deg)
 
-    from vismem.features import extract
-    from vismem.matching import match_pair
-
     G = nx.Graph()
     G.add_nodes_from(graph.names)
-    for e in graph.edges:
-        G.add_edge(graph.names[e.i], graph.names[e.j], weight=1.0 / e.inliers)
+    for e in range(len(graph.edge_i)):
+        G.add_edge(
+            graph.names[graph.edge_i[e]], graph.names[graph.edge_j[e]], weight=graph.weight[e]
+        )
     links: dict[str, dict[str, np.ndarray]] = {}
     neighbours: dict[str, list[str]] = {}
     req_features = {}
     for req in (req_init, req_des):
         f_req = extract(req.image, feature_cfg)
         req_features[req.name] = f_req
-        ranked = index.query(f_req.descriptors, top=config.plan.top_k)
-        neighbours[req.name] = [graph.names[i] for i, _ in ranked]
+        ranked = index.votes.query(f_req.descriptors, top=config.plan.top_k)
+        neighbours[req.name] = [index.names[i] for i, _ in ranked]
         links[req.name] = {}
         G.add_node(req.name)
         for rank, (img_id, _votes) in enumerate(ranked):
-            name = graph.names[img_id]
+            name = index.names[img_id]
             pm = match_pair(
                 f_req,
-                features.by_name[name],
+                base_features[name],
                 req.image.shape[::-1],
                 base.size(name),
                 match_cfg,
@@ -394,7 +399,7 @@ def run(
             )
             if pm.accepted:
                 links[req.name][name] = pm.inliers_idx
-                G.add_edge(req.name, name, weight=1.0 / len(pm.inliers_idx))
+                G.add_edge(req.name, name, weight=1.0 / pm.inliers)
     init_links, des_links = list(links["initial"]), list(links["desired"])
     summary = {
         "stage": "plan-path",
@@ -409,18 +414,20 @@ def run(
     cost = float(nx.path_weight(G, names, weight="weight"))
 
     def keypoints(name):
-        return (
-            req_features[name].keypoints_uv
-            if name in req_features
-            else (features.by_name[name].keypoints_uv)
-        )
+        return (req_features[name] if name in req_features else base_features[name]).keypoints_uv
 
     def pair_matches(a: str, b: str) -> np.ndarray:
         if a in links:
             return links[a][b]
         if b in links:
             return links[b][a][:, ::-1]
-        return graph.inliers(a, b)
+        i, j = graph.names.index(a), graph.names.index(b)
+        e = edge_of[(min(i, j), max(i, j))]
+        return graph.matches(e) if i < j else graph.matches(e)[:, ::-1]
+
+    edge_of = {
+        (int(i), int(j)): e for e, (i, j) in enumerate(zip(graph.edge_i, graph.edge_j, strict=True))
+    }
 
     reqs = {"initial": req_init, "desired": req_des}
     images = [reqs[n].image if n in reqs else base.grey(n) for n in names]
