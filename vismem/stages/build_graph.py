@@ -277,6 +277,11 @@ def _match_task(args):
 
 
 def _worker_init() -> None:
+    import signal
+
+    # Ctrl-C reaches the whole process group: only the parent handles it (it terminates
+    # the pool and keeps the checkpoint); workers would only print tracebacks
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     _single_thread()
 
 
@@ -302,11 +307,15 @@ class _Runner:
                 if before is not None:
                     _restore_threads(before)
             return
-        if self.pool is None:
+        self.start()
+        yield from self.pool.imap(fn, tasks, chunksize=chunksize)
+
+    def start(self) -> None:
+        """Spawn the pool now (``jobs`` > 1)."""
+        if self.jobs > 1 and self.pool is None:
             # spawn, not fork: FAISS's OpenMP runtime does not survive a fork
             ctx = multiprocessing.get_context("spawn")
             self.pool = ctx.Pool(self.jobs, initializer=_worker_init)
-        yield from self.pool.imap(fn, tasks, chunksize=chunksize)
 
     def __exit__(self, *exc):
         if self.pool is not None:
@@ -457,19 +466,25 @@ def run(
     t0 = time.perf_counter()
     ws = Workspace(workspace)
     check_writable(ws.graph, overwrite)
-    if images_dir is not None:
-        _ingest(ws, Path(images_dir), intrinsics=intrinsics, fov_deg=fov_deg, skip_bad=skip_bad)
-    elif not ws.base.exists():
+    if images_dir is None and not ws.base.exists():
         raise BadInput(
             f"{ws.base} does not exist. Make the base first with `vismem capture-base -w "
             f"{ws.root} --config CONFIG` (or --images DIR), or pass --images DIR here."
         )
-    base = read_base(ws.base)
-    base_sha = file_sha256(ws.base)
-    names = base.names
     jobs = config.graph.jobs
+    runner = _Runner(jobs)
+    runner.start()  # the workers start up while the base is read
+    try:
+        if images_dir is not None:
+            _ingest(ws, Path(images_dir), intrinsics=intrinsics, fov_deg=fov_deg, skip_bad=skip_bad)
+        base = read_base(ws.base)
+        base_sha = file_sha256(ws.base)
+        names = base.names
+    except BaseException as e:
+        runner.__exit__(type(e), e, e.__traceback__)
+        raise
 
-    with _Runner(jobs) as runner:
+    with runner:
         # 1. features
         fyaml = config.to_yaml(["features"])
         if not overwrite and _features_current(ws.features, base_sha, fyaml):
