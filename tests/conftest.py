@@ -47,3 +47,13 @@ def photo_folder(tmp_path: Path) -> Path:
         else:
             cv2.imwrite(str(d / "a3.bmp"), crop)
     return d
+
+
+@pytest.fixture(scope="session")
+def paper_workspace(tmp_path_factory) -> Path:
+    """The default simulated pipeline of configs/paper.yaml up to paths/paper.h5 (read-only)."""
+    from workspace_fixtures import PAPER_CONFIG, build_workspace
+
+    from vismem.config import load_config
+
+    return build_workspace(tmp_path_factory.mktemp("paper"), load_config(PAPER_CONFIG))
