@@ -9,6 +9,7 @@ resampling), while the baselines make the useless rotations (or fail trying).
 
 The task: a U-turn of five views over the default scene (down the left column, along
 the bottom row, up into the right column), the free camera, ψ0's pose as the start.
+Six closed loops: ~17 s on an idle 2-core machine, twice that under load (hence slow).
 """
 
 from __future__ import annotations
@@ -84,6 +85,7 @@ def test_resampling_is_by_arc_length():
     assert np.allclose(Q, [[0, 0, 0], [1, 0, 0], [1, 1, 0], [1, 2, 0], [1, 3, 0]])
 
 
+@pytest.mark.slow
 def test_experiment_A_every_method_converges(runs_A):
     for m, res in runs_A.items():
         assert res.converged, (m, res.reason)
@@ -91,11 +93,13 @@ def test_experiment_A_every_method_converges(runs_A):
         assert res.summary["final_error_deg"] <= 0.1, m
 
 
+@pytest.mark.slow
 def test_experiment_A_potential_shorter_than_sequential(runs_A):
     pp = {m: r.summary["pp_path_length_px"] for m, r in runs_A.items()}
     assert pp["potential"] < pp["ibvs-sequential"], pp
 
 
+@pytest.mark.slow
 @pytest.mark.xfail(
     strict=True,
     reason="measured on this task: potential 1209 px, ibvs-switching 1192 px "
@@ -106,6 +110,7 @@ def test_experiment_A_potential_shorter_than_switching(runs_A):
     assert pp["potential"] < pp["ibvs-switching"], pp
 
 
+@pytest.mark.slow
 def test_experiment_B_potential_trajectory_invariant(runs_A, runs_B):
     a, b = runs_A["potential"], runs_B["potential"]
     assert b.converged, b.reason
@@ -117,6 +122,7 @@ def test_experiment_B_potential_trajectory_invariant(runs_A, runs_B):
     assert b.summary["rotation_deg"] <= a.summary["rotation_deg"] + 5.0
 
 
+@pytest.mark.slow
 def test_experiment_B_baselines_make_the_useless_rotations(runs_A, runs_B):
     # ibvs-sequential follows its plan through both rotated views: 4 half-turns more
     a, b = runs_A["ibvs-sequential"], runs_B["ibvs-sequential"]
