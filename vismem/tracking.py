@@ -300,7 +300,8 @@ def refine_entering_points(
     whose position is already close) only the alignment runs.
 
     Returns (uv (n, 2), ok (n,) bool, score (n,) correlation at the result):
-    ok when the point maps in front of the camera, the template has texture,
+    ok when the point maps in front of the camera, its template lies inside the path
+    image, the template has texture,
     the peak is not on the search border, the alignment converged and the
     correlation is ≥ ``min_correlation``.
     """
@@ -328,6 +329,20 @@ def refine_entering_points(
         return out, ok, score
     q = (r if search else int(np.ceil(cfg.lk_max_shift_px))) + 3
     S = P + 2 * q
+    # the template must lie inside the path image: a replicated border biases the alignment
+    Ji = np.linalg.inv(J[idx])
+    hp, wp = path_image.shape[:2]
+    e = c + 1.0
+    corners = np.array([[-e, -e], [e, -e], [e, e], [-e, e]])
+    reach = uv_in_path[idx][:, None, :] + corners[None] @ np.transpose(Ji, (0, 2, 1))
+    inside = np.all(
+        (reach[..., 0] >= 0) & (reach[..., 0] <= wp - 1) & (reach[..., 1] >= 0)
+        & (reach[..., 1] <= hp - 1),
+        axis=1,
+    )  # fmt: skip
+    idx = idx[inside]
+    if len(idx) == 0:
+        return out, ok, score
     tiles = warp_templates(path_image, uv_in_path[idx], J[idx], S)
     tmpl = np.ascontiguousarray(tiles[:, q:-q, q:-q])
     textured = tmpl.astype(np.float32).std(axis=(1, 2)) >= cfg.min_texture

@@ -41,6 +41,7 @@ Failures are statuses with a reason, never exceptions: "stall: ...",
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass, field
 
@@ -61,6 +62,7 @@ from vismem.geometry import (
     decompose_homography,
     estimate_homography,
     euclidean_from_pixel,
+    normalise_H,
     pixel_to_normalised,
     rho_ratios,
     theta_u,
@@ -199,10 +201,23 @@ class PotentialConfig:
     anchor_per_step_final: int = option(
         40, doc="tracked points re-aligned per anchoring step in the final phase", min=0
     )
+    fine_threshold_px: float = option(
+        0.15,
+        doc="final law: points whose transfer error under t_G_N exceeds this (and 4 robust "
+        "sigmas) are dropped and t_G_N refitted",
+        unit="px",
+        min=0.0,
+    )
     direct_window: tuple[int, int] = option(
         (0, 2),
         doc="fit t_H_i directly only for i in [i* - a, i* + b] (and N); others are composed",
         min=0,
+    )
+    fixed_normal_below: float = option(
+        0.05,
+        doc="below this |t/d| of t_H_i the plane normal is held at the one known from the "
+        "path (the decomposition's normal is noise there)",
+        min=0.0,
     )
     dof_weights: tuple[float, float, float, float, float, float] = option(
         (1.0, 1.0, 10.0, 10.0, 10.0, 1.0),
@@ -281,6 +296,27 @@ def _polygon_overlap(poly: np.ndarray, w: int, h: int) -> float:
         return 0.0
     inter, _ = cv2.intersectConvexConvex(P, rect.astype(np.float32))
     return float(min(1.0, max(0.0, inter / area)))
+
+
+def decompose_with_normal(H: np.ndarray, n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(R, t/d)`` of ``H = R + (t/d) nᵀ`` (any scale) for a known unit normal ``n``.
+
+    Vectors a ⊥ n are mapped by the rotation alone (``H a = R a`` once H is scaled
+    so that its middle singular value is 1), so R is the rotation nearest to
+    ``[Ha, Hb, Ha × Hb] [a, b, n]ᵀ`` for an orthonormal basis (a, b) of n's
+    plane, and ``t/d = (H - R) n``. Well conditioned also when t/d → 0, where
+    the normal of the algebraic decomposition is unobservable.
+    """
+    Hn = normalise_H(np.asarray(H, float))
+    n = np.asarray(n, float) / np.linalg.norm(n)
+    a = np.cross(n, [1.0, 0.0, 0.0] if abs(n[0]) < 0.9 else [0.0, 1.0, 0.0])
+    a /= np.linalg.norm(a)
+    b = np.cross(n, a)
+    ua, ub = Hn @ a, Hn @ b
+    M = np.column_stack([ua, ub, np.cross(ua, ub)]) @ np.column_stack([a, b, n]).T
+    U, _, Vt = np.linalg.svd(M)
+    R = U @ np.diag([1.0, 1.0, np.linalg.det(U @ Vt)]) @ Vt
+    return R, (Hn - R) @ n
 
 
 def appearance_ok(
@@ -378,6 +414,7 @@ class PotentialController:
         self.normals = [np.asarray(cfg.normal_hint, float) / np.linalg.norm(cfg.normal_hint)] * (
             N + 1
         )
+        self.normal_ref = self._path_normals()
         self.i_star = 0
         self.phase = "potential"
         self.status = "running"
@@ -389,6 +426,30 @@ class PotentialController:
         self._no_progress = 0
         self.C_free = None
         self.size = None
+
+    def _path_normals(self) -> list[np.ndarray]:
+        """The plane normal in each path image's frame, from the path's homographies.
+
+        ``i-1_H_i`` decomposes into ``n_i`` (frame i); ψ0's normal is ``R n_1`` from
+        ``0_H_1``. The visibility test uses the pair's matched points; among the remaining
+        solutions the one nearest ``normal_hint`` is kept.
+        """
+        hint = np.asarray(self.cfg.normal_hint, float)
+        hint = hint / np.linalg.norm(hint)
+        out = [hint.copy() for _ in range(self.N + 1)]
+        for i, pr in enumerate(self.path.pairs):
+            xy_b = pixel_to_normalised(
+                self.K_path[i + 1], self.path.images[i + 1].points_uv[pr.idx_ip1]
+            )
+            xy_a = pixel_to_normalised(self.K_path[i], self.path.images[i].points_uv[pr.idx_i])
+            dec = decompose_homography(pr.i_H_ip1, xy_b, hint, xy_a)
+            if dec.pure_rotation:
+                continue
+            out[i + 1] = dec.n / np.linalg.norm(dec.n)
+            if i == 0:
+                n0 = dec.R @ dec.n
+                out[0] = n0 / np.linalg.norm(n0)
+        return out
 
     # ------------------------------------------------------------------ helpers
     def _in_C_free(self, uv: np.ndarray) -> np.ndarray:
@@ -464,6 +525,16 @@ class PotentialController:
             err = np.linalg.norm(apply_homography(G, src) - dst, axis=1)
             inl = err <= ho.threshold_px
             if inl.all():
+                if all_points:
+                    # the final law's fit: one trimming pass at the sub-pixel level, since a
+                    # single point 0.5 px off moves t_H_N's rotation by ~0.05° (measured)
+                    fine = max(cfg.fine_threshold_px, 4.0 * 1.4826 * float(np.median(err)))
+                    inl = err <= fine
+                    if not inl.all() and inl.sum() >= max(cfg.n_h, 8):
+                        G2, _ = cv2.findHomography(src[inl], dst[inl], 0)
+                        if G2 is not None and abs(G2[2, 2]) > 1e-12:
+                            return G2 / G2[2, 2], inl
+                    inl = np.ones(n, bool)
                 return G, inl
         G, inl = estimate_homography(
             dst, src, ho.method, ho.threshold_px, ho.confidence, ho.max_iters, ho.seed
@@ -471,6 +542,21 @@ class PotentialController:
         if G is None:
             return None, np.ones(n, bool)
         return G, inl
+
+    def _refit(self, i: int) -> np.ndarray | None:
+        """Fit t_G_i again on all its tracked points; drops the outliers, returns their mask."""
+        rows = self.pos[i, self.trk_g]
+        m = rows >= 0
+        if m.sum() >= self.cfg.n_h:
+            G, inl = self._fit(self.trk_uv[m], self.path.images[i].points_uv[rows[m]], True)
+            if G is not None:
+                self.G[i] = G
+                bad = np.zeros(len(self.trk_g), bool)
+                bad[np.flatnonzero(m)[~inl]] = True
+                if bad.any():
+                    self._keep_tracked(~bad)
+                    return bad
+        return None
 
     def _homographies(self) -> None:
         cfg, N = self.cfg, self.N
@@ -580,7 +666,13 @@ class PotentialController:
         # preferred source image per point: direct ones by inliers, then composed ones near i*
         order = sorted(
             (i for i in range(N + 1) if self.G[i] is not None),
-            key=lambda i: (self.H_src[i] != H_DIRECT, -self.n_inliers[i], abs(i - self.i_star - 1)),
+            key=lambda i: (
+                # in the final phase ψN's points are located on ψN's own templates
+                not (self.phase == "final" and i == N),
+                self.H_src[i] != H_DIRECT,
+                -self.n_inliers[i],
+                abs(i - self.i_star - 1),
+            ),
         )
         assigned = np.zeros(self.U, bool)
         cand_g, cand_uv, cand_src = [], [], []
@@ -621,6 +713,14 @@ class PotentialController:
 
     # ------------------------------------------------------------------ steps 5-7
     def _decompose(self, i: int):
+        """Decomposition of t_H_i: points in front, then the normal nearest the previous one.
+
+        Near t_H_i ≈ R (|t/d| small: the last metres of the final law) the normal of the
+        algebraic solutions is driven by noise, and R = H - (t/d) nᵀ inherits an error of
+        the order of |t/d| (0.1° at 0.5 mm from the goal, measured). Below
+        ``fixed_normal_below`` the normal is therefore held at the plane normal of ψ_i
+        known from the path's own homographies, and R, t/d are solved for that normal.
+        """
         H = euclidean_from_pixel(self.G[i], self.K, self.K_path[i])
         rows = self.pos[i, self.trk_g]
         m = np.flatnonzero(rows >= 0)
@@ -628,10 +728,13 @@ class PotentialController:
         xy_b = pixel_to_normalised(self.K_path[i], self.path.images[i].points_uv[rows[m]])
         xy_a = pixel_to_normalised(self.K, self.trk_uv[m])
         dec = decompose_homography(H, xy_b if len(xy_b) else None, self.normals[i], xy_a)
+        if np.linalg.norm(dec.t_over_d) < self.cfg.fixed_normal_below:
+            R, t = decompose_with_normal(H, self.normal_ref[i])
+            return dataclasses.replace(dec, R=R, t_over_d=t, n=self.normal_ref[i].copy())
         self.normals[i] = dec.n
         return dec
 
-    def _attracted(self) -> tuple[np.ndarray, list[int]]:
+    def _attracted(self, escalate: bool = False) -> tuple[np.ndarray, list[int]]:
         """Predicted positions of the points to attract (outside C_free), and the sets used."""
         cfg, N = self.cfg, self.N
         out, sets = [], []
@@ -646,7 +749,10 @@ class PotentialController:
                     out.append(uv[ok])
                     total += int(ok.sum())
             sets.append(j)
-            if total >= max(cfg.next_set_min_outside, 1) or cfg.next_set_min_outside == 0:
+            enough = total >= max(cfg.next_set_min_outside, 1) or cfg.next_set_min_outside == 0
+            # without progress for a while (a local minimum: the set does not fit in C_free
+            # from here), the next set is attracted as well
+            if enough and not (escalate and len(sets) == 1):
                 break
             j += 1
         uv = np.concatenate(out) if out else np.zeros((0, 2))
@@ -734,6 +840,11 @@ class PotentialController:
         keep &= self.latest[self.trk_g] >= self.i_star
         self._keep_tracked(keep)
         vis = vis[keep]
+        if self.phase == "final" and self.H_src[N] == H_DIRECT:
+            # the final law reads t_H_N: fit it again on the positions just re-anchored
+            bad = self._refit(N)
+            if bad is not None:
+                vis = vis[~bad]
         t4 = time.perf_counter()
         # 4. i*: the largest i whose M_i has >= N_M visible points
         counts = np.array([int(np.sum(vis[:, i] & self.in_M[i, self.trk_g])) for i in range(N)])
@@ -747,13 +858,21 @@ class PotentialController:
         # 7. switch to the final law when close to ψN
         overlap = self._overlap_N()
         nN = int(V_sizes[N])
-        att_uv, _ = self._attracted() if self.phase == "potential" else (np.zeros((0, 2)), [])
+        stuck = cfg.next_set_min_outside > 0 and self._no_progress >= cfg.stall_steps // 2
+        att_uv, _ = (
+            self._attracted(escalate=stuck) if self.phase == "potential" else (np.zeros((0, 2)), [])
+        )
         if (
             self.phase == "potential"
             and self.H_src[N] == H_DIRECT
             and nN >= cfg.final_switch_min_points
-            and (overlap >= cfg.final_switch_overlap or (i_star == N - 1 and len(att_uv) == 0))
+            and (
+                overlap >= cfg.final_switch_overlap
+                or (i_star == N - 1 and (len(att_uv) == 0 or stuck))
+            )
         ):
+            # close to ψN: most of its border in view, or the last set has nothing left to
+            # attract (or cannot be brought further in) while enough of ψN's points are seen
             self.phase = "final"
             self._best_rank, self._best_value, self._no_progress = -1, np.inf, 0
             logger.debug("step %d: switch to the final law (overlap %.2f)", self._k, overlap)
