@@ -248,3 +248,42 @@ def test_saturate_keeps_direction():
     np.testing.assert_allclose(out / s, tw)
     same, s1 = saturate(tw, 10, 10)
     assert s1 == 1.0 and np.allclose(same, tw)
+
+
+def test_decompose_with_known_normal_is_exact_and_defined_at_identity(rng):
+    from vismem.control import decompose_with_normal
+
+    n = np.array([0.05, -0.1, 1.0])
+    n /= np.linalg.norm(n)
+    for scale in (1e-6, 1e-3, 0.3):
+        for _ in range(20):
+            T = np.eye(4)
+            T[:3, :3] = so3_exp(rng.normal(0, scale, 3))
+            T[:3, 3] = rng.normal(0, min(scale, 0.05), 3)  # the camera stays above the plane
+            H = homography_from_pose(T, n, 0.3) * rng.uniform(0.5, 2.0)  # any scale
+            R, t = decompose_with_normal(H, n)
+            np.testing.assert_allclose(R, T[:3, :3], atol=1e-9)
+            np.testing.assert_allclose(t, T[:3, 3] / 0.3, atol=1e-9)
+    R, t = decompose_with_normal(np.eye(3), n)
+    np.testing.assert_allclose(R, np.eye(3), atol=1e-12)
+    np.testing.assert_allclose(t, 0.0, atol=1e-12)
+
+
+def test_appearance_twist_restores_distance_and_tilt(rng):
+    from vismem.control import appearance_twist
+
+    w_T_i = _goal()  # the path image: 0.3 m above the plane, looking straight down
+    n_w = np.array([0.0, 0.0, -1.0])
+    for _ in range(10):
+        w_T_c = w_T_i.copy()
+        w_T_c[:3, 3] += np.r_[rng.uniform(-0.05, 0.05, 2), rng.uniform(-0.1, 0.1)]
+        w_T_c[:3, :3] = w_T_c[:3, :3] @ so3_exp(np.r_[rng.uniform(-0.4, 0.4, 2), 1.0])
+        for _ in range(200):
+            t_T_i = pose_inv(w_T_c) @ w_T_i
+            n_i = pose_inv(w_T_i)[:3, :3] @ n_w
+            H = homography_from_pose(t_T_i, n_i, 0.3)
+            dec = decompose_homography(H, None, n_i)
+            tw = appearance_twist(dec.R, dec.t_over_d, dec.n, 2.0)
+            w_T_c = w_T_c @ twist_exp(0.04 * np.r_[0.3 * tw[:3], tw[3:]])
+        assert w_T_c[2, 3] == pytest.approx(0.3, abs=1e-4)  # back at the path image's height
+        assert w_T_c[:3, 2] @ n_w == pytest.approx(1.0, abs=1e-8)  # optical axis along -z

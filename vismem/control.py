@@ -42,7 +42,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from vismem.geometry import interaction_matrix_scaled, theta_u
+from vismem.geometry import interaction_matrix_scaled, normalise_H, theta_u
 
 
 # --------------------------------------------------------------------------- potential
@@ -148,6 +148,27 @@ def pose_error_25d(t_R_N: np.ndarray, t_t_N_over_d: np.ndarray) -> np.ndarray:
 def final_law(t_R_N: np.ndarray, t_t_N_over_d: np.ndarray, eps: float) -> np.ndarray:
     """Scaled twist F_a = -ε X_t (Malis' 2.5D / hybrid law): drives ``t_T_N`` to identity."""
     return -eps * pose_error_25d(t_R_N, t_t_N_over_d)
+
+
+def decompose_with_normal(H: np.ndarray, n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(R, t/d)`` of ``H = R + (t/d) nᵀ`` (any scale) for a known unit normal ``n``.
+
+    Vectors a ⊥ n are mapped by the rotation alone (``H a = R a`` once H is scaled
+    so that its middle singular value is 1), so R is the rotation nearest to
+    ``[Ha, Hb, Ha × Hb] [a, b, n]ᵀ`` for an orthonormal basis (a, b) of n's
+    plane, and ``t/d = (H - R) n``. Well conditioned also when t/d → 0, where
+    the normal of the algebraic decomposition is unobservable.
+    """
+    Hn = normalise_H(np.asarray(H, float))
+    n = np.asarray(n, float) / np.linalg.norm(n)
+    a = np.cross(n, [1.0, 0.0, 0.0] if abs(n[0]) < 0.9 else [0.0, 1.0, 0.0])
+    a /= np.linalg.norm(a)
+    b = np.cross(n, a)
+    ua, ub = Hn @ a, Hn @ b
+    M = np.column_stack([ua, ub, np.cross(ua, ub)]) @ np.column_stack([a, b, n]).T
+    U, _, Vt = np.linalg.svd(M)
+    R = U @ np.diag([1.0, 1.0, np.linalg.det(U @ Vt)]) @ Vt
+    return R, (Hn - R) @ n
 
 
 # --------------------------------------------------------------------------- IBVS
