@@ -58,7 +58,7 @@ from vismem.control import (
 )
 from vismem.errors import BadInput
 from vismem.geometry import (
-    HomographyOptions,
+    HomographyMethod,
     apply_homography,
     decompose_homography,
     estimate_homography,
@@ -80,12 +80,6 @@ from vismem.tracking import (
 
 H_NONE, H_DIRECT, H_COMPOSED = 0, 1, 2
 H_SOURCE_NAMES = {H_NONE: "none", H_DIRECT: "direct", H_COMPOSED: "composed"}
-
-
-def _servo_homography_defaults() -> HomographyOptions:
-    # the robust fit is the fallback when a least-squares fit leaves a point beyond the
-    # threshold; tracked points are FB-checked, so a short RANSAC is enough
-    return HomographyOptions(method="ransac", threshold_px=2.0, confidence=0.995, max_iters=200)
 
 
 @dataclass(frozen=True)
@@ -235,8 +229,21 @@ class PotentialConfig:
     tracker: TrackerConfig = option(
         default_factory=TrackerConfig, doc="KLT tracking and entry refinement"
     )
-    homography: HomographyOptions = option(
-        default_factory=_servo_homography_defaults, doc="robust fit of the direct t_G_i"
+    # the robust fit is only the fallback when a least-squares fit leaves a point beyond
+    # the threshold; tracked points are FB-checked, so a short RANSAC is enough
+    fit_threshold_px: float = option(
+        2.0,
+        doc="direct t_G_i: a least-squares fit is kept when every point transfers within "
+        "this, else the robust fit uses it as inlier threshold",
+        unit="px",
+        min=0.0,
+    )
+    robust_method: HomographyMethod = option(
+        "ransac", doc="robust estimator of the fallback fit (see matching's methods)"
+    )
+    robust_max_iters: int = option(200, doc="iterations of the fallback robust fit", min=1)
+    robust_confidence: float = option(
+        0.995, doc="confidence of the fallback robust fit", min=0.0, max=1.0
     )
 
     def validate(self, where: str = "") -> None:
@@ -493,7 +500,6 @@ class PotentialController:
         spread points), accepted if every point transfers within the threshold, else the
         configured robust estimator on all points. Returns (G or None, inliers)."""
         cfg = self.cfg
-        ho = cfg.homography
         n = len(dst)
         sub = np.arange(n)
         if not all_points and n > cfg.max_fit_points:
@@ -502,7 +508,7 @@ class PotentialController:
         if G is not None and np.all(np.isfinite(G)) and abs(G[2, 2]) > 1e-12:
             G = G / G[2, 2]
             err = np.linalg.norm(apply_homography(G, src) - dst, axis=1)
-            inl = err <= ho.threshold_px
+            inl = err <= cfg.fit_threshold_px
             if inl.all():
                 if all_points:
                     # the final law's fit: one trimming pass at the sub-pixel level, since a
@@ -516,7 +522,13 @@ class PotentialController:
                     inl = np.ones(n, bool)
                 return G, inl
         G, inl = estimate_homography(
-            dst, src, ho.method, ho.threshold_px, ho.confidence, ho.max_iters, ho.seed
+            dst,
+            src,
+            cfg.robust_method,
+            cfg.fit_threshold_px,
+            cfg.robust_confidence,
+            cfg.robust_max_iters,
+            0,
         )
         if G is None:
             return None, np.ones(n, bool)
