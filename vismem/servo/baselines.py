@@ -357,9 +357,15 @@ class _IBVSAlongPath(PotentialController):
         keep &= vis.any(axis=1)
         keep &= self.latest[self.trk_g] >= self.i_star
         self._keep_tracked(keep)
+        vis = vis[keep]
+        if self.phase == "final" and self.H_src[N] == H_DIRECT:
+            # as the potential: the final law reads t_H_N, refitted on the re-anchored points
+            bad = self._refit(N)
+            if bad is not None:
+                vis = vis[~bad]
         t4 = time.perf_counter()
         tm = {"track": (t1 - t0 + t3 - t2) * 1e3, "homographies": (t2 - t1 + t4 - t3) * 1e3}
-        return vis[keep], tm
+        return vis, tm
 
     def _servo_points(self, vis: np.ndarray, i: int) -> tuple[np.ndarray, np.ndarray]:
         """Tracked rows of M_i's points visible as points of ψ{i+1}, and their rows in ψ{i+1}."""
