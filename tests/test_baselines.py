@@ -216,3 +216,23 @@ def test_options_and_names():
         from_mapping(IBVSSwitchingConfig, {"switch_min_fraction": 2.0}, "ibvs_switching")
     assert IBVSSequentialController.method == "ibvs-sequential"
     assert IBVSSwitchingController.method == "ibvs-switching"
+
+
+def test_sequential_plan_waits_while_blind(sp, runs):
+    """An occluder hiding the whole image for 1 s: the camera stops, the plan pauses, and the
+    run goes on to converge through ψ1 and ψ2 as without it."""
+    shared = PotentialConfig()
+    loop = LoopConfig(
+        max_steps=3000, occluder_start_s=2.0, occluder_duration_s=1.0, occluder_width_frac=1.0
+    )
+    ctrl = make_baseline("ibvs-sequential", sp.path, sp.renderer.K, None, shared, loop.dt_s)
+    res = run_closed_loop(
+        sp.path, shared, FreeCamera(sp.poses[0]), sp.renderer, loop, sp.poses[-1], controller=ctrl
+    )
+    assert res.converged, res.reason
+    blind = sum(1 for h in ctrl.history if not np.any(h.H_source))
+    assert blind >= 5
+    ref = runs["ibvs-sequential"][1].segment_log[0][2]
+    assert abs(ctrl.segment_log[0][2] - (ref + blind)) <= 3  # ψ1 reached `blind` steps later
+    k, e_mm, e_deg = _closest(res.rows["w_T_c"], sp.poses[1])
+    assert e_mm <= 1.0 and e_deg <= 0.2

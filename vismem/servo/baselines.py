@@ -257,7 +257,8 @@ def plan_segments(
     translation ``|t/d| d̂`` at ``linear_speed_mps``, the rotation angle at
     ``angular_speed_deg_s`` and ``min_duration_s``. A rotation of (within 1° of) a half
     turn is planned the way round that unwinds the turn about the optical axis planned
-    so far (a 180° image and the next one turn back, not on: a UR5's wrist has ±2π).
+    so far: past a view rotated by 180° the camera turns back rather than on, since a
+    UR5's wrist has a range of ±2π.
     """
     segs = []
     w = math.radians(angular_speed_deg_s)
@@ -473,6 +474,9 @@ class _IBVSAlongPath(PotentialController):
         return True
 
     # -------------------------------------------------------------- the step
+    def _on_blind(self) -> None:
+        """Called on a step without any direct t_G_i (the camera does not move)."""
+
     def _path_phase(self, vis: np.ndarray) -> tuple[np.ndarray, float, float, int, np.ndarray]:
         """Steps 4-6 of the baseline: (scaled twist, error px, σ, servoed points, s* uv)."""
         raise NotImplementedError
@@ -495,6 +499,7 @@ class _IBVSAlongPath(PotentialController):
         t4 = time.perf_counter()
         if vis is None:
             self._blind += 1
+            self._on_blind()
             if self._blind > cfg.max_blind_steps:
                 self.status = "failed"
                 self.reason = (
@@ -581,6 +586,10 @@ class IBVSSequentialController(_IBVSAlongPath):
         )
         self._seg_start = 0
         self._within = 0
+
+    def _on_blind(self) -> None:
+        # the camera stands still while blind (e.g. occluded): so does the plan
+        self._seg_start += 1
 
     def _path_phase(self, vis):
         c = self.bcfg
