@@ -169,6 +169,9 @@ class PotentialConfig:
         25, doc="fail with 'lost' after this many steps without any direct t_H_i", min=1
     )
     max_tracked: int = option(250, doc="cap on the number of tracked points", min=8)
+    max_points_per_set: int = option(
+        80, doc="points of each matching set M_i used, at most (spread over ψ_i)", min=4
+    )
     max_entries_per_step: int = option(
         40, doc="predicted points refined and added per step at most", min=1
     )
@@ -366,6 +369,7 @@ class PotentialController:
                     f"image path: pair {i}: idx_i and idx_ip1 do not name the same point ids."
                 )
             self.in_M[i, gi] = True
+        self._subsample_sets()
         #: last path image holding each point (for the order of entries)
         self.latest = np.max(np.where(self.pos >= 0, np.arange(N + 1)[:, None], -1), axis=0)
         # pixel homographies between path images, l_G_k for all l, k
@@ -413,6 +417,39 @@ class PotentialController:
         self.C_free = None
         self.size = None
 
+    def _subsample_sets(self) -> None:
+        """Keep at most ``max_points_per_set`` points of each M_i, spread over ψ_i.
+
+        A base image can hold a thousand matched points; a few dozen well spread per set
+        are what the potential and the homographies need, and every tracked point costs
+        KLT time. Points are taken round-robin from the cells of a grid over ψ_i, in the
+        path's order within a cell (deterministic).
+        """
+        cap = self.cfg.max_points_per_set
+        keep = np.zeros(self.U, bool)
+        for i in range(self.N):
+            g = np.flatnonzero(self.in_M[i])
+            if len(g) <= cap:
+                keep[g] = True
+                continue
+            uv = self.path.images[i].points_uv[self.pos[i, g]]
+            w, h = self.path.images[i].size
+            cell = np.floor(uv[:, 0] * 8 / max(w, 1)).clip(0, 7) * 8 + np.floor(
+                uv[:, 1] * 8 / max(h, 1)
+            ).clip(0, 7)
+            order = np.lexsort((np.arange(len(g)), cell))
+            rank = np.empty(len(g), np.int64)
+            c_sorted = cell[order]
+            start = np.r_[0, np.flatnonzero(np.diff(c_sorted)) + 1]
+            within = np.arange(len(g)) - np.repeat(start, np.diff(np.r_[start, len(g)]))
+            rank[order] = within
+            pick = np.lexsort((cell, rank))[:cap]
+            keep[g[pick]] = True
+        self.in_M &= keep[None, :]
+        self.pos[:, ~keep] = -1
+        self.img_g = [g[keep[g]] for g in self.img_g]
+        self.rows_kept = [np.sort(self.pos[i, g]) for i, g in enumerate(self.img_g)]
+
     def _path_normals(self) -> list[np.ndarray]:
         """The plane normal in each path image's frame, from the path's homographies.
 
@@ -450,7 +487,11 @@ class PotentialController:
         (n_i,): computed once per step and image."""
         c = self._app[i]
         if c is None:
-            uv, ok, _ = appearance_ok(self.G[i], self.path.images[i].points_uv, self.cfg)
+            pts = self.path.images[i].points_uv
+            rows = self.rows_kept[i]
+            uv = np.full((len(pts), 2), np.nan)
+            ok = np.zeros(len(pts), bool)
+            uv[rows], ok[rows], _ = appearance_ok(self.G[i], pts[rows], self.cfg)
             c = self._app[i] = (uv, ok)
         return c
 
@@ -473,7 +514,7 @@ class PotentialController:
         # paper: the points known in ψ0 that lie in C_free are tracked from the start (the
         # other images' points projected into ψ0 enter through the usual prediction step)
         g0 = self.img_g[0]
-        uv0 = im0.points_uv
+        uv0 = im0.points_uv[self.pos[0, g0]]
         keep = self._in_C_free(uv0)
         self._add_tracked(g0[keep], uv0[keep], np.zeros(int(keep.sum()), np.int64))
         self.tracker.set_reference(im0.image)
@@ -651,6 +692,15 @@ class PotentialController:
 
     def _enter(self, image: np.ndarray) -> None:
         cfg, N = self.cfg, self.N
+        excess = len(self.trk_g) + cfg.max_entries_per_step - cfg.max_tracked
+        if excess > 0:
+            # at the cap: the points of sets already passed (no image beyond i*) make room
+            old = np.flatnonzero(self.latest[self.trk_g] <= self.i_star)
+            if len(old):
+                drop = old[np.argsort(self.latest[self.trk_g[old]], kind="stable")[:excess]]
+                keep = np.ones(len(self.trk_g), bool)
+                keep[drop] = False
+                self._keep_tracked(keep)
         room = min(cfg.max_entries_per_step, cfg.max_tracked - len(self.trk_g))
         if room <= 0:
             return
