@@ -33,18 +33,19 @@ METHOD_SECTIONS = {
 
 
 def make_controller(method: str, config: Config, path, K: np.ndarray):
-    """The controller of ``method``, configured from its section of ``config``."""
+    """The controller of ``method``, configured from its section of ``config``.
+
+    The baselines share the potential's front end (tracking, homographies, the
+    visibility rule) and its final 2.5D law, so they also read the ``servo`` section.
+    """
     if method == "potential":
         from vismem.servo.controller import PotentialController
 
         return PotentialController(path, K, config.servo)
-    from vismem.servo import baselines
+    from vismem.servo.baselines import make_baseline
 
-    if method == "ibvs-sequential":
-        return baselines.IBVSSequentialController(path, K, config.ibvs_sequential)
-    if method == "ibvs-switching":
-        return baselines.IBVSSwitchingController(path, K, config.ibvs_switching)
-    raise BadInput(f"--method {method!r}: expected one of {', '.join(METHODS)} or all.")
+    section = getattr(config, METHOD_SECTIONS[method])
+    return make_baseline(method, path, K, section, config.servo, config.loop.dt_s)
 
 
 def _methods(method: str) -> list[str]:
@@ -135,7 +136,7 @@ def run(
             pbar.close()
         record = result.to_record()
         record.extra.update({"task": task, "controller_section": METHOD_SECTIONS[m]})
-        sections = [METHOD_SECTIONS[m], "loop", "robot"]
+        sections = list(dict.fromkeys(["servo", METHOD_SECTIONS[m], "loop", "robot"]))
         with write_artefact(
             out,
             "vismem.run",
