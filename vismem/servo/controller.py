@@ -413,6 +413,7 @@ class PotentialController:
         self._hold = 0
         self._best_rank = -1
         self._best_value = np.inf
+        self._best_ahead = 0
         self._no_progress = 0
         self.C_free = None
         self.size = None
@@ -801,16 +802,22 @@ class PotentialController:
         uv = np.concatenate(out) if out else np.zeros((0, 2))
         return uv, sets
 
-    def _progress(self, rank: int, value: float) -> None:
+    def _progress(self, rank: int, value: float, ahead: int = 0) -> None:
+        """Stall detector: progress is a higher rank (i*), a value (V, or |X_t|) below its
+        best by ``stall_min_progress``, or more visible points of the sets ahead."""
         c = self.cfg
         if rank > self._best_rank:
             self._best_rank, self._best_value, self._no_progress = rank, value, 0
-            return
-        if rank == self._best_rank and value < self._best_value * (1 - c.stall_min_progress):
-            self._best_value, self._no_progress = value, 0
+            self._best_ahead = ahead
             return
         if rank == self._best_rank:
+            better = value < self._best_value * (1 - c.stall_min_progress)
+            more = ahead > self._best_ahead
             self._best_value = min(self._best_value, value)
+            self._best_ahead = max(self._best_ahead, ahead)
+            if better or more:
+                self._no_progress = 0
+                return
         self._no_progress += 1
 
     def _pp_in_psi0(self) -> np.ndarray:
@@ -946,7 +953,11 @@ class PotentialController:
                 twist_s = twist_s + appearance_twist(
                     dec.R, dec.t_over_d, dec.n, cfg.appearance_gain
                 )
-            self._progress(i_star, V)
+            # visible points of the sets beyond M_{i*}: they grow as the camera advances
+            ahead = int(
+                np.sum(vis[:, i_star + 1 :].any(axis=1) & (self.latest[self.trk_g] > i_star + 1))
+            )
+            self._progress(i_star, V, ahead)
         else:
             if self.H_src[N] == H_NONE or nN < 4:
                 self.status, self.reason = "failed", "lost: ψN's points left the view"
