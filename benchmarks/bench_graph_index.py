@@ -233,7 +233,7 @@ def bench_scaling(tmp: Path, sizes=(100, 400)) -> None:
     out("## Retrieval pair selection: 100 → 400 images")
     out()
     out("Bases on tiled photo scenes of the same density (a view every 0.06 m at 0.3 m,")
-    out("640×480); `--pairs retrieval` (top_k 10, IVF index over 1000 descriptors/image),")
+    out("640×480); `--pairs retrieval` (top_k 10, IVF index over 400 descriptors/image),")
     out("--jobs 2. Time of `build_graph.run` (extraction, retrieval, matching, writing).")
     out()
     out("| images | pairs tested | edges | components | seconds | pairs/image |")

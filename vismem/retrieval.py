@@ -41,9 +41,16 @@ class IndexConfig:
         False, doc="count a query descriptor at most once per image (the paper counts k votes)"
     )
     ivf_nlist: int = option(
-        0, doc="ivf: number of inverted lists; 0 = 4·√(descriptors), at most 65536", min=0
+        0,
+        doc="ivf: number of inverted lists; 0 = √(nprobe · descriptors), the cheapest search "
+        "(4·√N at nprobe 16)",
+        min=0,
     )
     ivf_nprobe: int = option(16, doc="ivf: lists visited per query", min=1)
+    ivf_train_points_per_list: int = option(
+        32, doc="ivf: k-means training sample, per list (training cost grows with it)", min=4
+    )
+    ivf_train_iters: int = option(10, doc="ivf: k-means iterations", min=1)
     hnsw_m: int = option(32, doc="hnsw: graph degree M", min=4, max=256)
     hnsw_ef_construction: int = option(80, doc="hnsw: efConstruction", min=8)
     hnsw_ef_search: int = option(128, doc="hnsw: efSearch (higher: better recall, slower)", min=1)
@@ -110,8 +117,20 @@ class VoteIndex:
 
     def _nlist(self) -> int:
         n = len(self)
-        nlist = self.cfg.ivf_nlist or int(min(65536, max(1, 4 * np.sqrt(n))))
-        return max(1, min(nlist, n // 39 if n >= 39 else 1))
+        auto = int(round(np.sqrt(self.cfg.ivf_nprobe * n)))
+        nlist = self.cfg.ivf_nlist or min(65536, auto)
+        return max(1, min(nlist, n // 8))
+
+    def _train(self, index, X: np.ndarray) -> None:
+        """k-means on a seeded subsample: the cost grows as the number of lists squared
+        times the sample per list, so keep the sample small."""
+        cp = index.cp
+        cp.seed = self.cfg.seed
+        cp.niter = self.cfg.ivf_train_iters
+        cp.max_points_per_centroid = self.cfg.ivf_train_points_per_list
+        cp.min_points_per_centroid = 1  # no warning for a small sample: it is deliberate
+        set_threads(self.cfg.threads)
+        index.train(X)
 
     def _make_index(self):
         X, cfg = self.descriptors, self.cfg
@@ -122,8 +141,7 @@ class VoteIndex:
                 index = faiss.IndexBinaryFlat(bits)
             elif cfg.kind == "ivf":
                 index = faiss.IndexBinaryIVF(faiss.IndexBinaryFlat(bits), bits, self._nlist())
-                index.cp.seed = cfg.seed
-                index.train(X)
+                self._train(index, X)
                 index.nprobe = cfg.ivf_nprobe
             else:
                 index = faiss.IndexBinaryHNSW(bits, cfg.hnsw_m)
@@ -135,8 +153,7 @@ class VoteIndex:
             index = faiss.IndexFlatL2(d)
         elif cfg.kind == "ivf":
             index = faiss.IndexIVFFlat(faiss.IndexFlatL2(d), d, self._nlist())
-            index.cp.seed = cfg.seed
-            index.train(X)
+            self._train(index, X)
             index.nprobe = cfg.ivf_nprobe
         else:
             index = faiss.IndexHNSWFlat(d, cfg.hnsw_m)

@@ -72,7 +72,10 @@ class GraphConfig:
         "linear in the number of images)",
     )
     retrieval_descriptors: int = option(
-        1000, doc="retrieval: strongest descriptors per image used to pick the pairs", min=1
+        400, doc="retrieval: strongest descriptors per image used to pick the pairs", min=1
+    )
+    retrieval_nprobe: int = option(
+        8, doc="retrieval: ivf lists visited per descriptor when picking the pairs", min=1
     )
     window: int = option(
         5, doc="sequential: each image is matched with the next `window` ones", min=1
@@ -195,7 +198,7 @@ def select_pairs(names: list[str], feats: dict, config) -> tuple[np.ndarray, str
     from vismem.retrieval import VoteIndex
 
     m = g.retrieval_descriptors
-    cfg = replace(config.index, kind=g.retrieval_index)
+    cfg = replace(config.index, kind=g.retrieval_index, ivf_nprobe=g.retrieval_nprobe, ivf_nlist=0)
     index = VoteIndex.build([feats[nm].descriptors[:m] for nm in names], names, cfg)
     chosen = set()
     b = bar("retrieve pairs", total=n)
