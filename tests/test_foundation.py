@@ -173,3 +173,24 @@ def test_bad_folders(tmp_path, photo_folder):
     (photo_folder / "a0.jpg").write_bytes((photo_folder / "a1.jpg").read_bytes())
     with pytest.raises(BadInput, match="same name 'a0'"):
         ingest_folder(photo_folder)
+
+
+def test_config_reference_is_current():
+    """docs/CONFIG.md is generated from the option objects: regenerate it when they change."""
+    from pathlib import Path
+
+    from vismem.config_reference import reference
+
+    doc = Path(__file__).resolve().parent.parent / "docs" / "CONFIG.md"
+    assert doc.read_text().strip() == reference().strip(), (
+        "docs/CONFIG.md is stale: run `.venv/bin/python -m vismem.config_reference > docs/CONFIG.md`"
+    )
+
+
+def test_every_option_has_a_doc_line():
+    from vismem.config import SECTIONS, section_class
+    from vismem.options import describe
+
+    for name in SECTIONS:
+        for key, _default, _unit, doc in describe(section_class(name), f"{name}."):
+            assert doc.strip(), f"{key} has no doc line"

@@ -10,6 +10,7 @@ that names the dotted key path (``servo.c_free_margin_px``).
 from __future__ import annotations
 
 import dataclasses
+import json
 import types
 import typing
 from collections.abc import Mapping
