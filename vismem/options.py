@@ -185,8 +185,13 @@ def describe(cls: type, prefix: str = "") -> list[tuple[str, str, str, str]]:
         elif f.default_factory is not dataclasses.MISSING:
             default = f.default_factory()
         else:
-            default = "(required)"
+            default = None  # required: shown as null
         rows.append(
-            (key, repr(to_plain(default)), f.metadata.get("unit", ""), f.metadata.get("doc", ""))
+            (
+                key,
+                json.dumps(to_plain(default), ensure_ascii=False),
+                f.metadata.get("unit", ""),
+                f.metadata.get("doc", ""),
+            )
         )
     return rows
