@@ -169,29 +169,28 @@ def to_plain(obj: Any) -> Any:
     return obj
 
 
-def describe(cls: type, prefix: str = "") -> list[tuple[str, str, str, str]]:
-    """(dotted key, default, unit, doc) for every option of ``cls``, for the README."""
+def describe(cls: type, prefix: str = "", defaults: Any = None) -> list[tuple[str, str, str, str]]:
+    """(dotted key, default, unit, doc) for every option of ``cls``, for the README.
+
+    Nested option objects are described with the values of their parent's default
+    (``task.initial.xyz`` shows the default task's position, not a bare field).
+    """
     rows = []
     hints = get_type_hints(cls)
     for f in dataclasses.fields(cls):
         key = f"{prefix}{f.name}"
-        tp = hints[f.name]
-        if dataclasses.is_dataclass(tp):
-            rows.append((key, "", "", f.metadata.get("doc", "")))
-            rows.extend(describe(tp, key + "."))
-            continue
-        if f.default is not dataclasses.MISSING:
+        if defaults is not None:
+            default = getattr(defaults, f.name)
+        elif f.default is not dataclasses.MISSING:
             default = f.default
         elif f.default_factory is not dataclasses.MISSING:
             default = f.default_factory()
         else:
             default = None  # required: shown as null
-        rows.append(
-            (
-                key,
-                json.dumps(to_plain(default), ensure_ascii=False),
-                f.metadata.get("unit", ""),
-                f.metadata.get("doc", ""),
-            )
-        )
+        doc, unit = f.metadata.get("doc", ""), f.metadata.get("unit", "")
+        if dataclasses.is_dataclass(hints[f.name]):
+            rows.append((key, "", "", doc))
+            rows.extend(describe(hints[f.name], key + ".", default))
+            continue
+        rows.append((key, json.dumps(to_plain(default), ensure_ascii=False), unit, doc))
     return rows
