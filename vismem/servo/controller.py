@@ -166,7 +166,13 @@ class PotentialConfig:
         min=0.0,
     )
     max_blind_steps: int = option(
-        25, doc="fail with 'lost' after this many steps without any direct t_H_i", min=1
+        50,
+        doc="fail with 'lost' after this many steps without any direct t_H_i (meanwhile the "
+        "camera stops and the points are searched for again)",
+        min=1,
+    )
+    blind_search_px: int = option(
+        12, doc="search radius of entering points while blind", unit="px", min=1
     )
     max_tracked: int = option(250, doc="cap on the number of tracked points", min=8)
     max_points_per_set: int = option(
@@ -691,8 +697,12 @@ class PotentialController:
         if bad.any():
             self._keep_tracked(~bad)
 
-    def _enter(self, image: np.ndarray) -> None:
+    def _enter(self, image: np.ndarray, blind: bool = False) -> None:
         cfg, N = self.cfg, self.N
+        tracker_cfg = cfg.tracker
+        if blind:
+            # predictions from the last homographies may be several pixels off: search wider
+            tracker_cfg = dataclasses.replace(tracker_cfg, search_px=cfg.blind_search_px)
         excess = len(self.trk_g) + cfg.max_entries_per_step - cfg.max_tracked
         if excess > 0:
             # at the cap: the points of sets already passed (no image beyond i*) make room
@@ -746,7 +756,7 @@ class PotentialController:
             m = src == i
             uv_i = self._path_uv(int(i), g[m])
             uv_r, ok, _ = refine_entering_points(
-                image, uv[m], self.path.images[int(i)].image, uv_i, self.G[int(i)], cfg.tracker
+                image, uv[m], self.path.images[int(i)].image, uv_i, self.G[int(i)], tracker_cfg
             )
             gm = g[m]
             self.cooldown[gm[~ok]] = self._k + cfg.entry_cooldown_steps
@@ -866,7 +876,7 @@ class PotentialController:
             if self._last_G is not None:
                 self.G = list(self._last_G)
                 self._app = [None] * (N + 1)
-                self._enter(image_t)
+                self._enter(image_t, blind=True)
             t3 = time.perf_counter()
             tm.update(track=(t1 - t0 + t3 - t2) * 1e3, homographies=(t2 - t1) * 1e3, control=0.0)
             if self._blind > cfg.max_blind_steps:
