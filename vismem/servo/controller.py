@@ -116,7 +116,10 @@ class PotentialConfig:
         0.02, doc="convergence: rotation angle of t_H_N below this", unit="deg", min=0.0
     )
     final_hold_steps: int = option(
-        3, doc="convergence: consecutive steps within both tolerances", min=1
+        8,
+        doc="convergence: the mean of the last this many estimates of X_t within both "
+        "tolerances",
+        min=1,
     )
     plane_distance_m: float = option(
         0.3,
@@ -416,7 +419,7 @@ class PotentialController:
         self.status = "running"
         self.reason = ""
         self._blind = 0
-        self._hold = 0
+        self._X: list[np.ndarray] = []
         self._best_rank = -1
         self._best_value = np.inf
         self._best_ahead = 0
@@ -977,16 +980,21 @@ class PotentialController:
                 n_t = dec.R @ dec.n
                 tilt = float(np.degrees(np.arccos(np.clip(abs(n_t[2]), 0.0, 1.0))))
                 final_err = float(np.linalg.norm(np.r_[dec.t_over_d, tu]))
+                # convergence and progress on the mean of the last estimates: image noise
+                # makes a single estimate of a near-identity pose jitter by ~0.02°
+                self._X.append(np.r_[dec.t_over_d, tu])
+                self._X = self._X[-cfg.final_hold_steps :]
+                X_mean = np.mean(self._X, axis=0)
                 within = (
-                    np.linalg.norm(dec.t_over_d) <= cfg.final_tol_translation
-                    and np.degrees(np.linalg.norm(tu)) <= cfg.final_tol_rotation_deg
+                    len(self._X) >= cfg.final_hold_steps
+                    and np.linalg.norm(X_mean[:3]) <= cfg.final_tol_translation
+                    and np.degrees(np.linalg.norm(X_mean[3:])) <= cfg.final_tol_rotation_deg
                 )
-                self._hold = self._hold + 1 if within else 0
                 twist_s = final_law(dec.R, dec.t_over_d, cfg.final_gain)
-                if self._hold >= cfg.final_hold_steps:
+                if within:
                     self.status, self.reason = "converged", "converged"
                     twist_s = np.zeros(6)
-                self._progress(N, final_err)
+                self._progress(N, float(np.linalg.norm(X_mean)))
         if self.status == "running" and self._no_progress >= cfg.stall_steps:
             self.status = "failed"
             what = f"V={V:.3g}" if self.phase == "potential" else f"|X_t|={final_err:.3g}"
