@@ -281,12 +281,14 @@ _RECALL: list[str] = []
 
 
 def bench_recall(feats: dict) -> None:
-    names = sorted(feats)
+    rng = np.random.default_rng(1)
+    everything = sorted(feats)
+    held_out = set(rng.choice(len(everything), 5, replace=False).tolist())
+    # the query images are left out of the base: a base descriptor's nearest is itself
+    names = [n for k, n in enumerate(everything) if k not in held_out]
     descs = [feats[n].descriptors for n in names]
     total = sum(len(d) for d in descs)
-    rng = np.random.default_rng(1)
-    qi = rng.choice(len(names), 5, replace=False)
-    queries = [feats[names[i]].descriptors[:1000] for i in qi]
+    queries = [feats[everything[k]].descriptors[:1000] for k in sorted(held_out)]
     Q = np.concatenate(queries)
     rows = []
     exact = VoteIndex.build(descs, names, IndexConfig())
@@ -306,11 +308,15 @@ def bench_recall(feats: dict) -> None:
         r5 = float(np.mean([len(set(a) & set(b)) / 5 for a, b in zip(Ia, Ie, strict=True)]))
         top = [idx.query(q, top=1)[0][0] for q in queries]
         rows.append((kind, tb, ta, r1, r5, float(np.mean(np.array(top) == np.array(top_e)))))
-    _RECALL.append(f"## Approximate search against exact ({total} SIFT descriptors, 400 images)")
+    _RECALL.append(f"## Approximate search against exact ({total} SIFT descriptors)")
     _RECALL.append("")
     _RECALL.append(
-        "Real RootSIFT descriptors of the 400-image base; 5 queries of 1000 descriptors."
+        "Real RootSIFT descriptors of the 400-image base less 5 held-out images, whose 1000"
     )
+    _RECALL.append(
+        "strongest descriptors each are the queries; k = 5; recall@k = share of the exact k"
+    )
+    _RECALL.append("neighbours found. Defaults: ivf nprobe 16, hnsw M 32, efSearch 128.")
     _RECALL.append("")
     _RECALL.append("| index | build s | search ms/query | recall@1 | recall@5 | same top-1 image |")
     _RECALL.append("|---|---|---|---|---|---|")
