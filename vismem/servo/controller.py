@@ -153,8 +153,15 @@ class PotentialConfig:
     final_switch_min_points: int = option(
         20, doc="final law only with at least this many visible points of ψN", min=4
     )
+    small_set_fraction: float = option(
+        0.8,
+        doc="a matching set (or ψN) with fewer points than N_M (final_switch_min_points) "
+        "needs only this fraction of them visible",
+        min=0.0,
+        max=1.0,
+    )
     next_set_min_outside: int = option(
-        3,
+        10,
         doc="stall fix: when fewer points of M_{i*} than this are outside C_free, attract "
         "the next sets' points too",
         min=0,
@@ -379,6 +386,13 @@ class PotentialController:
                 )
             self.in_M[i, gi] = True
         self._subsample_sets()
+        # a set smaller than N_M (a weak last pair, say) must still be selectable: then a
+        # fraction of it is enough
+        sizes = self.in_M.sum(axis=1)
+        frac = cfg.small_set_fraction
+        self.n_m_eff = np.minimum(cfg.n_m, np.maximum(4, np.floor(frac * sizes))).astype(int)
+        n_N = int(np.sum(self.pos[N] >= 0))
+        self.n_final_eff = int(min(cfg.final_switch_min_points, max(4, np.floor(frac * n_N))))
         #: last path image holding each point (for the order of entries)
         self.latest = np.max(np.where(self.pos >= 0, np.arange(N + 1)[:, None], -1), axis=0)
         # pixel homographies between path images, l_G_k for all l, k
@@ -424,6 +438,7 @@ class PotentialController:
         self._best_value = np.inf
         self._best_ahead = 0
         self._no_progress = 0
+        self._escalated_at = -1
         self.C_free = None
         self.size = None
 
@@ -796,7 +811,9 @@ class PotentialController:
         cfg, N = self.cfg, self.N
         out, sets = [], []
         total = 0
-        j = self.i_star
+        # without progress for a while (a local minimum: M_{i*} cannot all be brought into
+        # C_free from here), the next set is attracted instead of it
+        j = min(self.i_star + 1, N - 1) if escalate else self.i_star
         while j <= N - 1:
             g = np.flatnonzero(self.in_M[j] & ~self.tracked_flag)
             if self.G[j + 1] is not None and len(g):
@@ -806,10 +823,7 @@ class PotentialController:
                     out.append(uv[ok])
                     total += int(ok.sum())
             sets.append(j)
-            enough = total >= max(cfg.next_set_min_outside, 1) or cfg.next_set_min_outside == 0
-            # without progress for a while (a local minimum: the set does not fit in C_free
-            # from here), the next set is attracted as well
-            if enough and not (escalate and len(sets) == 1):
+            if total >= max(cfg.next_set_min_outside, 1) or cfg.next_set_min_outside == 0:
                 break
             j += 1
         uv = np.concatenate(out) if out else np.zeros((0, 2))
@@ -911,7 +925,7 @@ class PotentialController:
         t4 = time.perf_counter()
         # 4. i*: the largest i whose M_i has >= N_M visible points
         counts = np.array([int(np.sum(vis[:, i] & self.in_M[i, self.trk_g])) for i in range(N)])
-        good = np.flatnonzero(counts >= cfg.n_m)
+        good = np.flatnonzero(counts >= self.n_m_eff)
         if len(good):
             self.i_star = int(good[-1])
         elif counts.max(initial=0) > 0:
@@ -921,14 +935,26 @@ class PotentialController:
         # 7. switch to the final law when close to ψN
         overlap = self._overlap_N()
         nN = int(V_sizes[N])
-        stuck = cfg.next_set_min_outside > 0 and self._no_progress >= cfg.stall_steps // 2
+        if self.i_star != self._escalated_at:
+            self._escalated_at = -1
+        if (
+            self.phase == "potential"
+            and cfg.next_set_min_outside > 0
+            and self._escalated_at < 0
+            and self._no_progress >= cfg.stall_steps // 2
+        ):
+            # a local minimum: attract the next set from now on (until i* changes), with a
+            # fresh stall budget since V now measures other points
+            self._escalated_at = self.i_star
+            self._no_progress, self._best_value, self._best_ahead = 0, np.inf, 0
+        stuck = self._escalated_at >= 0
         att_uv, _ = (
             self._attracted(escalate=stuck) if self.phase == "potential" else (np.zeros((0, 2)), [])
         )
         if (
             self.phase == "potential"
             and self.H_src[N] == H_DIRECT
-            and nN >= cfg.final_switch_min_points
+            and nN >= self.n_final_eff
             and (
                 overlap >= cfg.final_switch_overlap
                 or (i_star == N - 1 and (len(att_uv) == 0 or stuck))
@@ -966,10 +992,8 @@ class PotentialController:
                 twist_s = twist_s + appearance_twist(
                     dec.R, dec.t_over_d, dec.n, cfg.appearance_gain
                 )
-            # visible points of the sets beyond M_{i*}: they grow as the camera advances
-            ahead = int(
-                np.sum(vis[:, i_star + 1 :].any(axis=1) & (self.latest[self.trk_g] > i_star + 1))
-            )
+            # visible points of M_{i*} and the sets beyond: they grow as the camera advances
+            ahead = int(np.sum(vis.any(axis=1) & (self.latest[self.trk_g] > i_star)))
             self._progress(i_star, V, ahead)
         else:
             if self.H_src[N] == H_NONE or nN < 4:
