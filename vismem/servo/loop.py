@@ -56,6 +56,12 @@ class LoopConfig:
         0.25, doc="width of the occluding band, as a fraction of the image width", min=0.0, max=1.0
     )
     occluder_grey: int = option(40, doc="grey level of the occluder", min=0, max=255)
+    opencv_threads: int = option(
+        1,
+        doc="OpenCV threads during the loop (restored after): its per-frame work is too "
+        "small to gain from threads, which only add jitter; 0 = leave OpenCV's setting",
+        min=0,
+    )
     anim_every: int = option(
         5, doc="keep the tracked/attracted points of every n-th step for animations", min=1
     )
@@ -216,6 +222,23 @@ def run_closed_loop(
             result.reason = f"robot: cannot reach the initial pose ({st.reason})"
             _finish(result, [], controller_cfg, cfg)
             return result
+    threads = cv2.getNumThreads()
+    if cfg.opencv_threads > 0:
+        cv2.setNumThreads(cfg.opencv_threads)
+    try:
+        poses, converged, reason = _loop(
+            controller, robot, renderer, cfg, rng, rows, result, progress
+        )
+    finally:
+        cv2.setNumThreads(threads)
+    result.converged = converged
+    result.reason = reason
+    result.steps = len(rows["t_s"])
+    _finish(result, poses, controller_cfg, cfg)
+    return result
+
+
+def _loop(controller, robot, renderer, cfg: LoopConfig, rng, rows, result, progress):
     noise = np.empty(renderer.size[::-1], np.int16) if cfg.image_noise_sigma_grey > 0 else None
     w_max = math.radians(cfg.max_angular_velocity_deg_s)
     poses = []
@@ -287,11 +310,7 @@ def run_closed_loop(
             reason = f"robot: {st.reason}"
             break
     poses.append(np.array(robot.w_T_c, float))
-    result.converged = converged
-    result.reason = reason
-    result.steps = len(rows["t_s"])
-    _finish(result, poses, controller_cfg, cfg)
-    return result
+    return poses, converged, reason
 
 
 def _finish(result: RunResult, poses: list, controller_cfg, cfg: LoopConfig) -> None:
