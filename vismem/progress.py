@@ -19,12 +19,18 @@ def set_enabled(enabled: bool) -> None:
 
 
 def progress(iterable: Iterable[T], desc: str, total: int | None = None) -> Iterable[T]:
-    """``iterable`` wrapped in a tqdm bar that shows after one second."""
+    """``iterable`` in a tqdm bar shown after one second, on a terminal only (not in CI logs)."""
     return tqdm(
-        iterable, desc=desc, total=total, disable=not _enabled, delay=1.0, leave=False, unit="it"
+        iterable,
+        desc=desc,
+        total=total,
+        disable=None if _enabled else True,
+        delay=1.0,
+        leave=False,
+        unit="it",
     )
 
 
 def bar(desc: str, total: int | None = None) -> tqdm:
     """A manual tqdm bar (``update``/``close``) with the same settings."""
-    return tqdm(desc=desc, total=total, disable=not _enabled, delay=1.0, leave=False)
+    return tqdm(desc=desc, total=total, disable=None if _enabled else True, delay=1.0, leave=False)
