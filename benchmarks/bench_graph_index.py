@@ -397,7 +397,13 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true", help="skip the 400-image runs")
     ap.add_argument("--repeats", type=int, default=3, help="repeats of the 10-photo build")
     ap.add_argument("--out", type=Path, default=ROOT / "docs" / "BENCHMARKS-graph-index.md")
+    ap.add_argument(
+        "--sections",
+        default="extract,photos,query,compare,scaling",
+        help="comma-separated subset of extract, photos, query, compare, scaling",
+    )
     a = ap.parse_args()
+    todo = set(a.sections.split(","))
     import logging
 
     logging.getLogger("vismem").setLevel(logging.ERROR)
@@ -417,14 +423,22 @@ def main() -> None:
         tmp = Path(d)
         ws = paper_base(tmp)
         build_graph.run(load_config(PAPER), ws)
-        bench_extract_match(ws)
-        bench_photo_base(tmp, a.repeats)
-        bench_query(ws)
-        bench_paper_vs_sift(ws, tmp)
-        bench_scaling(tmp, (100,) if a.quick else (100, 400))
+        if "extract" in todo:
+            bench_extract_match(ws)
+        if "photos" in todo:
+            bench_photo_base(tmp, a.repeats)
+        if "query" in todo:
+            bench_query(ws)
+        if "compare" in todo:
+            bench_paper_vs_sift(ws, tmp)
+        if "scaling" in todo:
+            bench_scaling(tmp, (100,) if a.quick else (100, 400))
     LINES.extend(_RECALL)
     for line in _RECALL:
         print(line)
+    load = ", ".join(f"{x:.2f}" for x in os.getloadavg())
+    out(f"Load average at the end (1, 5, 15 min): {load} (other work shares these 2 cores;")
+    out("a load above ~2 inflates every time above).")
     a.out.parent.mkdir(parents=True, exist_ok=True)
     a.out.write_text("\n".join(LINES).rstrip() + "\n")
     print(f"wrote {a.out}")

@@ -419,7 +419,8 @@ def _ingest(ws: Workspace, images_dir: Path, **kwargs) -> None:
     if ws.base.exists():
         with open_artefact(ws.base, "vismem.base") as f:
             record = yaml.safe_load(str(f.attrs.get("config_yaml", ""))) or {}
-        same = isinstance(record, dict) and record.get("images_dir") == str(images_dir)
+        made_from = record.get("images_dir") if isinstance(record, dict) else None
+        same = made_from is not None and Path(made_from).resolve() == images_dir.resolve()
         if not same:
             raise BadInput(
                 f"{ws.base} already exists and was not made from {images_dir}. Drop --images to "
