@@ -41,6 +41,8 @@ STEP_KEYS: dict[str, str] = {
     "pp_in_psi0": "(T, 2) principal point of ψt in ψ0's pixels via estimated homographies",
     "q": "(T, 6) joint positions, rad (ur5 only)",
     "timing_ms": "(T, K) time of each part of the step, ms (names in attr timing_parts)",
+    "tilt_est_deg": "(T,) tilt of the optical axis from the plane normal, from t_H_i (images)",
+    "n_attracted": "(T,) points attracted by the potential (outside C_free)",
 }
 
 #: summary attributes every run carries (the ``--json`` run record)
