@@ -221,8 +221,14 @@ class PotentialConfig:
         unit="px",
         min=0.0,
     )
+    entry_window: tuple[int, int] = option(
+        (1, 3),
+        doc="points enter from path images i in [i* - a, i* + b] (and N) only: further ones "
+        "are predicted through long compositions and rarely in view",
+        min=0,
+    )
     direct_window: tuple[int, int] = option(
-        (0, 2),
+        (0, 1),
         doc="fit t_H_i directly only for i in [i* - a, i* + b] (and N); others are composed",
         min=0,
     )
@@ -618,7 +624,7 @@ class PotentialController:
     def _homographies(self) -> None:
         cfg, N = self.cfg, self.N
         lo = max(0, self.i_star - cfg.direct_window[0])
-        hi = min(N, self.i_star + 1 + cfg.direct_window[1])
+        hi = min(N, self.i_star + cfg.direct_window[1])
         wanted = set(range(lo, hi + 1)) | {N}
         self.G = [None] * (N + 1)
         self._app = [None] * (N + 1)
@@ -734,8 +740,9 @@ class PotentialController:
         if room <= 0:
             return
         # preferred source image per point: direct ones by inliers, then composed ones near i*
+        lo, hi = self.i_star - cfg.entry_window[0], self.i_star + cfg.entry_window[1]
         order = sorted(
-            (i for i in range(N + 1) if self.G[i] is not None),
+            (i for i in range(N + 1) if self.G[i] is not None and (lo <= i <= hi or i == N)),
             key=lambda i: (
                 # in the final phase ψN's points are located on ψN's own templates
                 not (self.phase == "final" and i == N),
