@@ -440,6 +440,7 @@ class PotentialController:
         self.reason = ""
         self._blind = 0
         self._X: list[np.ndarray] = []
+        self._hold = 0  # consecutive converged steps; used by the baselines' final law
         self._best_rank = -1
         self._best_value = np.inf
         self._best_ahead = 0
