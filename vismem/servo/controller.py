@@ -117,8 +117,7 @@ class PotentialConfig:
     )
     final_hold_steps: int = option(
         8,
-        doc="convergence: the mean of the last this many estimates of X_t within both "
-        "tolerances",
+        doc="convergence: the mean of the last this many estimates of X_t within both tolerances",
         min=1,
     )
     plane_distance_m: float = option(
