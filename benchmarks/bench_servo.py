@@ -1,4 +1,4 @@
-"""Timings of the servo loop: the whole step (render + controller + robot) and its parts.
+"""Timings of the servo loop, and a seeded batch of random tasks for the robustness study.
 
 Run: ``.venv/bin/python benchmarks/bench_servo.py [--robot free|ur5|both] [--task u|small]``.
 Prints min / median / max milliseconds of the closed-loop step on a synthetic path over the
@@ -6,6 +6,14 @@ default scene (built as the tests build theirs, ``tests/servo_fixtures.py``), th
 each part, and micro-benchmarks of the pieces (KLT with the forward-backward check for
 100-300 points, one homography fit, the velocity solve). Single-threaded OpenCV, as in the
 tests. The target is a median step ≤ 5 ms at 640×480.
+
+``--batch N [--seed S] [--case base|noise2|K+10|K-10|d*2|d/2|occluder|all]`` instead runs N
+random tasks along the U of the default scene (initial and desired views at opposite
+ends with random yaws, intermediate views every ~0.11 m, paths built from ground-truth
+matches as in the tests) on the free camera, and prints the success rate (converged with
+≤ 1 mm and ≤ 0.1°) and the failures with their reasons, for: no perturbation; image noise
+σ = 2 grey levels; intrinsics wrong by ±10 %; plane distance estimate d̂ wrong by ×2 or
+×½; an occluder crossing the image for a second at a random time.
 """
 
 from __future__ import annotations
@@ -119,12 +127,85 @@ def micro(sp) -> None:
     print(f"  {'potential + force, 40 points':<34} {_stats(_time(solve))}")
 
 
+CASES = ("base", "noise2", "K+10", "K-10", "d*2", "d/2", "occluder")
+
+
+def _u_centreline(s: float) -> np.ndarray:
+    C = np.array(
+        [(-0.245, 0.08), (-0.245, -0.15), (-0.15, -0.16), (0.15, -0.16), (0.245, -0.15),
+         (0.245, 0.08)]
+    )  # fmt: skip
+    seg = np.linalg.norm(np.diff(C, axis=0), axis=1)
+    cum = np.r_[0, np.cumsum(seg)]
+    i = min(int(np.searchsorted(cum, s, side="right")) - 1, len(seg) - 1)
+    return C[i] + (s - cum[i]) / seg[i] * (C[i + 1] - C[i]), float(cum[-1])
+
+
+def batch(n: int, seed: int, cases: tuple[str, ...]) -> None:
+    import dataclasses
+
+    from vismem.path import ImagePath
+    from vismem.servo.controller import PotentialController
+
+    length = _u_centreline(0.0)[1]
+    for case in cases:
+        rng = np.random.default_rng(seed)
+        ok, fails, t0 = 0, [], time.perf_counter()
+        for trial in range(n):
+            s0, s1 = rng.uniform(0, 0.25 * length), rng.uniform(0.75 * length, length)
+            if rng.random() < 0.5:
+                s0, s1 = length - s0, length - s1
+            k = max(2, int(np.ceil(abs(s1 - s0) / 0.11)))
+            poses = []
+            for j, s in enumerate(np.linspace(s0, s1, k + 1)):
+                p = _u_centreline(s)[0] + rng.normal(0, 0.01, 2)
+                yaw = rng.uniform(-180, 180) if j in (0, k) else rng.uniform(-30, 30)
+                poses.append(pose(p[0], p[1], rng.uniform(0.28, 0.32), yaw_deg=yaw))
+            occluder_at = float(rng.uniform(1, 8))
+            sp = make_path(poses)
+            cfg, loop = PotentialConfig(), LoopConfig(max_steps=3000)
+            K, path = sp.renderer.K.copy(), sp.path
+            if case == "noise2":
+                loop = LoopConfig(max_steps=3000, image_noise_sigma_grey=2.0)
+            elif case in ("K+10", "K-10"):
+                K[:2, :2] *= 1.1 if case == "K+10" else 0.9
+                images = [dataclasses.replace(im, K=K.copy()) for im in path.images]
+                path = ImagePath(images, path.pairs, path.meta)
+            elif case in ("d*2", "d/2"):
+                cfg = PotentialConfig(plane_distance_m=0.6 if case == "d*2" else 0.15)
+            elif case == "occluder":
+                loop = LoopConfig(max_steps=3000, occluder_start_s=occluder_at)
+            ctrl = PotentialController(path, K, cfg)
+            res = run_closed_loop(
+                path, cfg, FreeCamera(sp.poses[0]), sp.renderer, loop, sp.poses[-1],
+                np.random.default_rng(trial), controller=ctrl,
+            )  # fmt: skip
+            s = res.summary
+            good = s["converged"] and s["final_error_mm"] <= 1.0 and s["final_error_deg"] <= 0.1
+            ok += good
+            if not good:
+                fails.append(
+                    f"    task {trial}: {s['reason']} ({s['final_error_mm']:.3f} mm, "
+                    f"{s['final_error_deg']:.4f} deg)"
+                )
+        dt = time.perf_counter() - t0
+        print(f"{case:<9} {ok}/{n} converged within 1 mm and 0.1 deg ({dt:.0f} s)")
+        for f in fails:
+            print(f)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--robot", choices=["free", "ur5", "both"], default="both")
     ap.add_argument("--task", choices=["u", "small"], default="u")
+    ap.add_argument("--batch", type=int, default=0, help="run N random tasks instead")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--case", choices=[*CASES, "all"], default="base")
     args = ap.parse_args()
     cv2.setNumThreads(1)
+    if args.batch:
+        batch(args.batch, args.seed, CASES if args.case == "all" else (args.case,))
+        return
     task = U_TASK if args.task == "u" else SMALL_TASK
     sp = make_path([pose(x, y) for x, y in task])
     print(f"path: {sp.path.N + 1} images, {sum(len(p.idx_i) for p in sp.path.pairs)} matches")
