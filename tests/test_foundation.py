@@ -183,7 +183,7 @@ def test_config_reference_is_current():
 
     doc = Path(__file__).resolve().parent.parent / "docs" / "CONFIG.md"
     assert doc.read_text().strip() == reference().strip(), (
-        "docs/CONFIG.md is stale: run `.venv/bin/python -m vismem.config_reference > docs/CONFIG.md`"
+        "docs/CONFIG.md is stale: `python -m vismem.config_reference > docs/CONFIG.md`"
     )
 
 

@@ -91,12 +91,11 @@ def scene_yaml(config: Config) -> str:
 
 def render_views(config: Config, views: list[tuple[str, np.ndarray]], seed: int) -> ImageBase:
     """Render ``views`` of the config's scene with its camera (noise seeded by ``seed``)."""
-    from vismem.sim.camera import K as intrinsics
     from vismem.sim.render import Renderer
     from vismem.sim.scene import Scene
 
     renderer = Renderer(Scene.from_config(config.scene), config.camera)
-    K = intrinsics(config.camera)
+    K = config.camera.K
     rng = np.random.default_rng(seed)
     images, Ks, gt = {}, {}, {}
     for name, w_T_c in progress(views, desc="render base"):
