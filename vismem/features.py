@@ -41,7 +41,7 @@ from typing import Literal
 import cv2
 import numpy as np
 
-from vismem.errors import BadInput
+from vismem.imageio import to_grey_u8
 from vismem.options import option
 
 FeatureKind = Literal["sift", "orb", "paper"]
@@ -141,31 +141,6 @@ def empty_features(cfg: FeatureConfig, image_size: tuple[int, int] = (0, 0)) -> 
         np.zeros((0, 2), np.float32), np.zeros((0, d), dtype), z, z.copy(), z.copy(), cfg.kind,
         image_size,
     )  # fmt: skip
-
-
-def to_grey_u8(image: np.ndarray) -> np.ndarray:
-    """A uint8 grey image from grey, BGR(A) (OpenCV order), 16-bit or float input."""
-    img = np.asarray(image)
-    if img.ndim == 3 and img.shape[2] == 1:
-        img = img[:, :, 0]
-    if img.ndim == 3:
-        if img.shape[2] == 4:
-            img = img[:, :, :3]
-        if img.shape[2] != 3:
-            raise BadInput(f"image with {img.shape[2]} channels: expected 1, 3 or 4.")
-        img = cv2.cvtColor(np.ascontiguousarray(img), cv2.COLOR_BGR2GRAY)
-    if img.ndim != 2:
-        raise BadInput(f"image of shape {img.shape}: expected (h, w) or (h, w, channels).")
-    if img.dtype == np.uint8:
-        return np.ascontiguousarray(img)
-    if img.dtype == np.uint16:
-        return np.round(img.astype(np.float32) * (255.0 / 65535.0)).astype(np.uint8)
-    if img.dtype == bool:
-        return img.astype(np.uint8) * 255
-    f = img.astype(np.float32)
-    if np.issubdtype(img.dtype, np.floating) and f.size and float(np.nanmax(f)) <= 1.0:
-        f = f * 255.0
-    return np.clip(np.round(np.nan_to_num(f)), 0, 255).astype(np.uint8)
 
 
 def extract(image: np.ndarray, cfg: FeatureConfig | None = None) -> Features:

@@ -35,11 +35,25 @@ def read_image(path: Path) -> np.ndarray:
 
 
 def to_grey_u8(image: np.ndarray) -> np.ndarray:
-    """Grey uint8 view of any decoded image (16-bit images are scaled by 1/257)."""
-    if image.ndim == 3:
-        image = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
-    if image.dtype == np.uint16:
-        image = (image.astype(np.float32) / 257.0 + 0.5).astype(np.uint8)
-    elif image.dtype != np.uint8:
-        image = np.clip(image, 0, 255).astype(np.uint8)
-    return np.ascontiguousarray(image)
+    """A uint8 grey image from grey, BGR(A) (OpenCV order), 16-bit or float input."""
+    img = np.asarray(image)
+    if img.ndim == 3 and img.shape[2] == 1:
+        img = img[:, :, 0]
+    if img.ndim == 3:
+        if img.shape[2] == 4:
+            img = img[:, :, :3]
+        if img.shape[2] != 3:
+            raise BadInput(f"image with {img.shape[2]} channels: expected 1, 3 or 4.")
+        img = cv2.cvtColor(np.ascontiguousarray(img), cv2.COLOR_BGR2GRAY)
+    if img.ndim != 2:
+        raise BadInput(f"image of shape {img.shape}: expected (h, w) or (h, w, channels).")
+    if img.dtype == np.uint8:
+        return np.ascontiguousarray(img)
+    if img.dtype == np.uint16:
+        return np.round(img.astype(np.float32) * (255.0 / 65535.0)).astype(np.uint8)
+    if img.dtype == bool:
+        return img.astype(np.uint8) * 255
+    f = img.astype(np.float32)
+    if np.issubdtype(img.dtype, np.floating) and f.size and float(np.nanmax(f)) <= 1.0:
+        f = f * 255.0
+    return np.clip(np.round(np.nan_to_num(f)), 0, 255).astype(np.uint8)
