@@ -264,8 +264,10 @@ def _loop(controller, robot, renderer, cfg: LoopConfig, rng, rows, result, progr
         t3 = time.perf_counter()
         tm = out.timings or {}
         rows["t_s"].append(t)
-        rows["phase"].append(0 if out.phase == "potential" else 1)
-        rows["i_star"].append(out.i_star if out.phase == "potential" else -1)
+        # baselines call their first phase "ibvs": only the final law is phase 1
+        final = out.phase == "final"
+        rows["phase"].append(1 if final else 0)
+        rows["i_star"].append(-1 if final else out.i_star)
         rows["n_tracked"].append(out.n_tracked)
         rows["visible_per_image"].append(np.asarray(out.V_sizes, np.int64))
         rows["H_source"].append(np.asarray(out.H_source, np.int8))
