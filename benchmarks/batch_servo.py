@@ -297,7 +297,21 @@ def _describe(summary: dict, steps: dict, w_T_c: np.ndarray, gt: np.ndarray, N: 
         "converged", "reason", "steps", "final_error_mm", "final_error_deg", "path_length_m",
         "max_tilt_deg", "min_visible", "median_step_ms",
     )}  # fmt: skip
+    # the last stretch of steps without any homography (blind), and how far the camera
+    # moved during it: a controller that stood still could have re-acquired its points
+    H_none = np.array([not np.any(np.asarray(h) > 0) for h in steps["H_source"]], bool)
+    blind_from = -1
+    if len(H_none) and H_none[-1]:
+        seen = np.flatnonzero(~H_none)
+        blind_from = int(seen[-1] + 1) if len(seen) else 0
+    moved = (
+        float(np.linalg.norm(end[:3, 3] - np.asarray(w_T_c[blind_from])[:3, 3]) * 1e3)
+        if blind_from >= 0 and w_T_c is not None and len(w_T_c)
+        else math.nan
+    )
     row.update(
+        blind_from_step=blind_from,
+        moved_mm_while_blind=moved,
         max_i_star=int(i_star.max()) if len(i_star) else -1,
         N=N,
         reached_final=bool((phase == 1).any()),
@@ -353,7 +367,7 @@ def _run_wrong_K(cfg, ws: Path, task: str, factor: float) -> dict:
         )  # fmt: skip
     finally:
         robot.close()
-    steps = {k: res.rows[k] for k in ("i_star", "phase")}
+    steps = {k: res.rows[k] for k in ("i_star", "phase", "H_source")}
     return _describe(res.summary, steps, np.asarray(res.rows["w_T_c"]), gt, path.N)
 
 
@@ -544,6 +558,12 @@ def _failures(B: Batch) -> list[str]:
                     f"final law from step {r['final_start_step']}"
                     if r["reached_final"]
                     else "never switched to the final law"
+                )
+                + (
+                    f"; no homography from step {r['blind_from_step']} on (the camera moved "
+                    f"{r['moved_mm_while_blind']:.1f} mm after that)"
+                    if r.get("blind_from_step", -1) >= 0
+                    else ""
                 )
                 + f"; ended at {r['end_xyz']} ({r['end_to_goal_mm']:.0f} mm from the goal), "
                 f"final error {_f(r['final_error_mm'], 3)} mm / {_f(r['final_error_deg'], 3)}°, "
