@@ -92,4 +92,6 @@ def command(
         )
         return plan_path.summary(out)
 
-    execute(work, json_out=json_out, verbose=verbose, quiet=quiet, debug=debug, result_key="path")
+    execute(
+        work, json_out=json_out, verbose=verbose, quiet=quiet, debug=debug, result_key="artefact"
+    )

@@ -487,4 +487,5 @@ def summary(out: Path) -> dict:
         "hops": int(attrs["hops"]),
         "initial_neighbours": json.loads(attrs["initial_neighbours"]),
         "desired_neighbours": json.loads(attrs["desired_neighbours"]),
+        "artefact": str(out),
     }
