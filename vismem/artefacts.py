@@ -141,3 +141,17 @@ def write_str_list(group: h5py.Group, name: str, values: list[str]) -> None:
 
 def read_str_list(group: h5py.Group, name: str) -> list[str]:
     return [v.decode() if isinstance(v, bytes) else str(v) for v in group[name][()]]
+
+
+def read_attrs(obj: h5py.Group) -> dict:
+    """Attributes of a group as Python values: JSON-encoded lists, mappings and nulls decoded
+    (writers store those as JSON text), numpy scalars turned into Python numbers."""
+    out = {}
+    for key, value in obj.attrs.items():
+        if isinstance(value, str) and (value[:1] in "[{" or value == "null"):
+            with contextlib.suppress(json.JSONDecodeError):
+                value = json.loads(value)
+        if isinstance(value, np.generic):
+            value = value.item()
+        out[key] = value
+    return out

@@ -15,13 +15,12 @@ The controller reads only what :func:`read_path` returns as an
 
 from __future__ import annotations
 
-import contextlib
 import json
 from pathlib import Path
 
 import numpy as np
 
-from vismem.artefacts import open_artefact, read_str_list, write_str_list
+from vismem.artefacts import open_artefact, read_attrs, read_str_list, write_str_list
 from vismem.geometry import apply_homography
 from vismem.path import ImagePath, PathImage, PathPair
 
@@ -125,11 +124,6 @@ def read_path(file: Path) -> tuple[ImagePath, np.ndarray | None, dict]:
                 )
             )
         gt = f["ground_truth"]["w_T_c"][()] if "ground_truth" in f else None
-        attrs = {}
-        for key, value in f.attrs.items():
-            if isinstance(value, str) and value[:1] in "[{":
-                with contextlib.suppress(json.JSONDecodeError):
-                    value = json.loads(value)
-            attrs[key] = value
+        attrs = read_attrs(f)
         meta = attrs.pop("meta", {}) or {}
         return ImagePath(images=images, pairs=pairs, meta=meta), gt, attrs

@@ -15,14 +15,13 @@ ground-truth group is the simulator's, for scoring and figures only.
 
 from __future__ import annotations
 
-import contextlib
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from vismem.artefacts import open_artefact
+from vismem.artefacts import open_artefact, read_attrs
 
 SCHEMA = "vismem.run"
 
@@ -120,14 +119,7 @@ def write_run(f, run: RunRecord) -> None:
 
 def read_run(file: Path) -> RunRecord:
     with open_artefact(file, SCHEMA) as f:
-        attrs = {}
-        for key, value in f.attrs.items():
-            if isinstance(value, str) and value[:1] in "[{n":
-                with contextlib.suppress(json.JSONDecodeError):
-                    value = json.loads(value)
-            if isinstance(value, np.generic):
-                value = value.item()
-            attrs[key] = value
+        attrs = read_attrs(f)
         summary = {k: attrs.pop(k) for k in SUMMARY_KEYS if k in attrs}
         steps = {k: f["steps"][k][()] for k in f["steps"]}
         anim = f["anim"]

@@ -43,7 +43,7 @@ import numpy as np
 import yaml
 
 from vismem import __version__
-from vismem.artefacts import open_artefact
+from vismem.artefacts import open_artefact, read_attrs
 from vismem.errors import ArtefactError, BadInput
 from vismem.log import logger
 from vismem.path import ImagePath
@@ -123,12 +123,7 @@ def list_tasks(ws: Workspace) -> list[str]:
 def _path_attrs(file: Path) -> dict:
     """Root attributes of a path artefact (JSON values decoded), without reading the images."""
     with open_artefact(file, "vismem.path") as f:
-        out = {}
-        for key, value in f.attrs.items():
-            if isinstance(value, str) and value[:1] in "[{":
-                with contextlib.suppress(json.JSONDecodeError):
-                    value = json.loads(value)
-            out[key] = value
+        out = read_attrs(f)
         out["_names"] = (
             [v.decode() if isinstance(v, bytes) else str(v) for v in f["names"][()]]
             if "names" in f
