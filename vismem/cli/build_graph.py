@@ -14,9 +14,12 @@ import typer
 from vismem.cli.common import (
     ConfigOpt,
     DebugOpt,
+    FovOpt,
+    IntrinsicsOpt,
     JsonOpt,
     OverwriteOpt,
     QuietOpt,
+    SkipBadOpt,
     VerboseOpt,
     WorkspaceOpt,
     execute,
@@ -35,26 +38,6 @@ def command(
             file_okay=False,
         ),
     ] = None,
-    intrinsics: Annotated[
-        Path | None,
-        typer.Option(
-            "--intrinsics",
-            help="With --images: YAML with fx, fy, cx, cy in pixels (optionally per image).",
-            dir_okay=False,
-        ),
-    ] = None,
-    fov_deg: Annotated[
-        float | None,
-        typer.Option(
-            "--fov-deg",
-            help="With --images: horizontal field of view for K without --intrinsics.",
-            min=1.0,
-            max=179.0,
-        ),
-    ] = None,
-    skip_bad: Annotated[
-        bool, typer.Option("--skip-bad", help="With --images: skip images that fail to decode.")
-    ] = False,
     jobs: Annotated[
         int | None,
         typer.Option(
@@ -72,6 +55,9 @@ def command(
             "sequential (a window over the names) or auto (config graph.pairs).",
         ),
     ] = None,
+    intrinsics: IntrinsicsOpt = None,
+    fov_deg: FovOpt = None,
+    skip_bad: SkipBadOpt = False,
     overwrite: OverwriteOpt = False,
     json_out: JsonOpt = False,
     verbose: VerboseOpt = False,

@@ -11,9 +11,12 @@ import typer
 from vismem.cli.common import (
     ConfigOpt,
     DebugOpt,
+    FovOpt,
+    IntrinsicsOpt,
     JsonOpt,
     OverwriteOpt,
     QuietOpt,
+    SkipBadOpt,
     VerboseOpt,
     WorkspaceOpt,
     execute,
@@ -32,26 +35,9 @@ def command(
             file_okay=False,
         ),
     ] = None,
-    intrinsics: Annotated[
-        Path | None,
-        typer.Option(
-            "--intrinsics",
-            help="YAML with fx, fy, cx, cy in pixels (optionally per image under 'images:').",
-            dir_okay=False,
-        ),
-    ] = None,
-    fov_deg: Annotated[
-        float | None,
-        typer.Option(
-            "--fov-deg",
-            help="Horizontal field of view for K without --intrinsics (default 60, warned).",
-            min=1.0,
-            max=179.0,
-        ),
-    ] = None,
-    skip_bad: Annotated[
-        bool, typer.Option("--skip-bad", help="Skip (and list) images that fail to decode.")
-    ] = False,
+    intrinsics: IntrinsicsOpt = None,
+    fov_deg: FovOpt = None,
+    skip_bad: SkipBadOpt = False,
     overwrite: OverwriteOpt = False,
     json_out: JsonOpt = False,
     verbose: VerboseOpt = False,

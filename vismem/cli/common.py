@@ -50,6 +50,28 @@ VerboseOpt = Annotated[bool, typer.Option("--verbose", "-v", help="Log debug mes
 QuietOpt = Annotated[
     bool, typer.Option("--quiet", "-q", help="Only warnings and errors; no progress bars.")
 ]
+# The camera intrinsics of images read from files (capture-base, build-graph --images,
+# plan-path --initial/--desired): one declaration so the three commands agree.
+IntrinsicsOpt = Annotated[
+    Path | None,
+    typer.Option(
+        "--intrinsics",
+        help="YAML with fx, fy, cx, cy in pixels (optionally per image under 'images:').",
+        dir_okay=False,
+    ),
+]
+FovOpt = Annotated[
+    float | None,
+    typer.Option(
+        "--fov-deg",
+        help="Horizontal field of view for K without --intrinsics (default 60, warned).",
+        min=1.0,
+        max=179.0,
+    ),
+]
+SkipBadOpt = Annotated[
+    bool, typer.Option("--skip-bad", help="Skip (and list) images that fail to decode.")
+]
 DebugOpt = Annotated[
     bool, typer.Option("--debug", help="Show the Python traceback of an error (for bug reports).")
 ]

@@ -11,6 +11,8 @@ import typer
 from vismem.cli.common import (
     ConfigOpt,
     DebugOpt,
+    FovOpt,
+    IntrinsicsOpt,
     JsonOpt,
     OverwriteOpt,
     QuietOpt,
@@ -47,22 +49,8 @@ def command(
             "(experiment B); repeatable. Overrides plan.rotate_images.",
         ),
     ] = None,
-    intrinsics: Annotated[
-        Path | None,
-        typer.Option(
-            "--intrinsics", help="YAML with fx, fy, cx, cy of the request images.", dir_okay=False
-        ),
-    ] = None,  # fmt: skip
-    fov_deg: Annotated[
-        float | None,
-        typer.Option(
-            "--fov-deg",
-            help="Horizontal field of view of the request images "
-            "when no --intrinsics (default 60).",
-            min=1.0,
-            max=179.0,
-        ),
-    ] = None,  # fmt: skip
+    intrinsics: IntrinsicsOpt = None,
+    fov_deg: FovOpt = None,
     overwrite: OverwriteOpt = False,
     json_out: JsonOpt = False,
     verbose: VerboseOpt = False,
