@@ -76,3 +76,10 @@ def read_base(path: Path) -> ImageBase:
             ground_truth_w_T_c=gt,
             skipped=read_str_list(f, "skipped"),
         )
+
+
+def read_scene_yaml(path: Path) -> str:
+    """The scene and camera YAML of a simulated base ("" for a folder of real images),
+    without reading its images."""
+    with open_artefact(path, SCHEMA) as f:
+        return str(f.attrs.get("scene_yaml", ""))

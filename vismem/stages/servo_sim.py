@@ -75,7 +75,7 @@ def run(
     overwrite: bool = False,
 ) -> list[Path]:
     """Servo every requested method on ``paths/<task>.h5``; returns the run artefacts written."""
-    from vismem.base import read_base
+    from vismem.base import read_scene_yaml
     from vismem.path_io import read_path
     from vismem.run_io import write_run
     from vismem.servo.loop import run_closed_loop
@@ -99,8 +99,7 @@ def run(
             f"{ws.path(task)} was planned from real images: servo-sim needs a simulated task "
             "(plan-path --config with a task) so the camera can be placed and rendered."
         )
-    base = read_base(ws.base)
-    world = config_from_yaml(base.scene_yaml)
+    world = config_from_yaml(read_scene_yaml(ws.base))
     renderer = Renderer(Scene.from_config(world.scene), world.camera)
     K = world.camera.K
     written = []
