@@ -29,6 +29,9 @@ from vismem.stages.plan_path import apply_rotations
 #: a short U-turn over the default scene (x, y in metres, 0.3 m above the plane)
 U_TURN = [(-0.24, 0.05), (-0.21, -0.09), (-0.05, -0.14), (0.12, -0.14), (0.23, -0.04)]
 ROTATED = {1: 180.0, 3: 180.0}  # images b and d
+#: views b, c, d moved across the corridor, alternately out of, into and out of the U
+OUTWARD = [None, (-0.7071, -0.7071), (0.0, -1.0), (0.0, -1.0), None]
+SHIFT_M = 0.04
 METHODS = ("potential", "ibvs-sequential", "ibvs-switching")
 
 
@@ -67,6 +70,18 @@ def runs_B(task, rotated_path):
     return {m: _run(rotated_path, task, m) for m in METHODS}
 
 
+@pytest.fixture(scope="module")
+def runs_shifted():
+    poses = []
+    for k, ((x, y), n) in enumerate(zip(U_TURN, OUTWARD, strict=True)):
+        if n is not None:
+            sign = 1.0 if k % 2 else -1.0
+            x, y = x + sign * SHIFT_M * n[0], y + sign * SHIFT_M * n[1]
+        poses.append(pose(x, y))
+    sp = make_path(poses)
+    return {m: _run(sp.path, sp, m) for m in METHODS}
+
+
 def _positions(res) -> np.ndarray:
     return np.array([T[:3, 3] for T in res.rows["w_T_c"]])
 
@@ -102,8 +117,9 @@ def test_experiment_A_potential_shorter_than_sequential(runs_A):
 @pytest.mark.slow
 @pytest.mark.xfail(
     strict=True,
-    reason="measured on this task: potential 1209 px, ibvs-switching 1192 px "
-    "(switch_min_fraction 0.5); switching is longer only from a fraction of ~0.65 up",
+    reason="not reproduced: on this task potential 1217 px, ibvs-switching 1186 px; on the "
+    "paper task 1564 vs 1508 px, and 1341 px for switching at the potential's own N_M "
+    "(docs/EXPERIMENT-A.md)",
 )
 def test_experiment_A_potential_shorter_than_switching(runs_A):
     pp = {m: r.summary["pp_path_length_px"] for m, r in runs_A.items()}
@@ -120,6 +136,22 @@ def test_experiment_B_potential_trajectory_invariant(runs_A, runs_B):
     assert mean_dist <= 0.01 * length, (mean_dist, length)
     # nor does it turn more
     assert b.summary["rotation_deg"] <= a.summary["rotation_deg"] + 5.0
+
+
+@pytest.mark.slow
+def test_potential_trajectory_independent_of_the_intermediate_views_positions(runs_A, runs_shifted):
+    # §IV-B's argument made for a translation: with views b, c, d moved 4 cm across the
+    # corridor (start and goal unchanged) the potential's trajectory stays where it was
+    # (measured 1.0 % of the path length), the baselines', which head for the views, move
+    # (switching 2.3 %, sequential 3.3 %); docs/EXPERIMENT-A.md, section 3
+    moved = {}
+    for m in METHODS:
+        assert runs_shifted[m].converged, (m, runs_shifted[m].reason)
+        A, length = resample_by_arc_length(_positions(runs_A[m]))
+        B, _ = resample_by_arc_length(_positions(runs_shifted[m]))
+        moved[m] = float(np.mean(np.linalg.norm(A - B, axis=1))) / length
+    assert moved["potential"] <= 0.015, moved
+    assert moved["potential"] < moved["ibvs-switching"] < moved["ibvs-sequential"], moved
 
 
 @pytest.mark.slow
