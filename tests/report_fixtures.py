@@ -274,6 +274,7 @@ def synthetic_run(
     converged = fail_at is None
     desired = gt[-1]
     R_err = desired[:3, :3].T @ w_T_c[-1][:3, :3]
+    sighted = np.any(steps["H_source"] == 1, axis=1)  # a direct t_H_i
     summary = {
         "method": method,
         "robot": "free",
@@ -289,7 +290,8 @@ def synthetic_run(
         "pp_path_length_px": float(np.linalg.norm(np.diff(pp, axis=0), axis=1).sum()),
         "rotation_deg": _rotation_deg(w_T_c),
         "max_tilt_deg": float(np.degrees(np.arccos(np.clip(-axes[:, 2], -1, 1))).max()),
-        "min_visible": int(steps["visible_selected"].min()),
+        "min_visible": int(steps["visible_selected"][sighted].min()),
+        "blind_steps": int(np.sum(~sighted)),
         "median_step_ms": float(np.median(timing.sum(axis=1))),
     }
     return RunRecord(

@@ -195,3 +195,27 @@ def test_closed_loop_ur5_small_task():
     res, outs = _run(sp, robot=robot)
     _check_converged(res, outs, sp)
     assert np.asarray(res.rows["q"]).shape == (res.steps, 6)
+
+
+def test_summary_reads_min_visible_over_the_steps_with_the_view():
+    """Blind steps (no direct t_H_i) see nothing by definition: they are counted as
+    ``blind_steps``, and ``min_visible`` is the least over the other steps."""
+    from vismem.servo.loop import RunResult, _finish
+
+    H = [[1, 2], [0, 0], [0, 0], [2, 1], [2, 2]]  # 0 none, 1 direct, 2 composed
+    vis = [25, 0, 0, 21, 3]
+    rows = {
+        "visible_selected": vis,
+        "H_source": [np.array(h, np.int8) for h in H],
+        "pp_in_psi0": [np.zeros(2)] * 5,
+        "timing_ms": [[1.0] * 5] * 5,
+    }
+    res = RunResult(method="potential", robot="free", converged=False, reason="", steps=5)
+    res.rows = rows
+    _finish(res, [np.eye(4)] * 6, None, LoopConfig())
+    assert res.summary["blind_steps"] == 3
+    assert res.summary["min_visible"] == 21
+    empty = RunResult(method="potential", robot="free", converged=False, reason="", steps=0)
+    empty.rows = {k: [] for k in rows}
+    _finish(empty, [], None, LoopConfig())
+    assert empty.summary["blind_steps"] == 0 and empty.summary["min_visible"] == 0

@@ -90,3 +90,52 @@ def test_bad_input(ws):
     assert servo(ws, "--robot", "free", "--max-steps", "3").exit_code == 1
     result = servo(ws, "--robot", "free", "--max-steps", "3")
     assert result.exit_code == 2 and "--overwrite" in " ".join(result.stderr.split())
+
+
+#: the views of seed 505 of benchmarks/batch_servo.py's supplementary "crossing" batch: with
+#: the batch's occluder (a band crossing the image at t = 2-3 s) the view was lost for good
+#: (docs/BENCHMARKS-servo-batch.md): the last homographies, fitted on the few points the
+#: band left in one strip, predicted the hidden points ~30 px off, and the camera had moved
+#: on them (i* fell back to 0) before it went blind
+SEED_505_VIEWS = {
+    "initial": dict(
+        xyz=(-0.16426107512982363, 0.14543330383647068, 0.3122089179643221),
+        yaw_deg=26.398930637293404,
+        tilt_deg=1.970255519547039,
+        tilt_azimuth_deg=298.79590818133187,
+    ),
+    "desired": dict(
+        xyz=(0.2617833295764026, -0.09115691256677427, 0.29912240407286034),
+        yaw_deg=8.00520352126778,
+        tilt_deg=1.5092861452433888,
+        tilt_azimuth_deg=202.83572383428142,
+    ),
+}
+
+
+@pytest.mark.slow
+def test_view_lost_to_an_occluder_is_reacquired(ws):
+    """The camera stops while the view is lost, the last good homographies keep predicting,
+    and the points enter again once the occluder has passed: the run converges."""
+    import dataclasses
+
+    from vismem.config import load_config
+    from vismem.sim.views import ViewSpec
+    from vismem.stages import plan_path, servo_sim
+
+    cfg = load_config(PAPER_CONFIG)
+    views = {k: ViewSpec(**v) for k, v in SEED_505_VIEWS.items()}
+    cfg = cfg.replace("task", dataclasses.replace(cfg.task, name="occluded", **views))
+    cfg = cfg.replace("robot", dataclasses.replace(cfg.robot, kind="ur5"))
+    loop = dataclasses.replace(cfg.loop, occluder_start_s=2.0, occluder_duration_s=1.0, seed=505)
+    cfg = cfg.replace("loop", loop)
+    plan_path.run(cfg, ws, task="occluded")
+    rec = read_run(servo_sim.run(cfg, ws, task="occluded", method="potential")[0])
+    s = rec.summary
+    assert s["blind_steps"] >= 3  # the view was lost: steps without any direct t_H_i
+    assert s["converged"], s["reason"]
+    assert s["final_error_mm"] <= 1.0 and s["final_error_deg"] <= 0.1
+    # the camera stood still while blind
+    blind = ~np.any(rec.steps["H_source"] == 1, axis=1)
+    assert np.all(rec.steps["twist"][blind] == 0)
+    assert s["min_visible"] == int(rec.steps["visible_selected"][~blind].min())

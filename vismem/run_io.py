@@ -58,6 +58,7 @@ SUMMARY_KEYS = (
     "rotation_deg",
     "max_tilt_deg",
     "min_visible",
+    "blind_steps",
     "median_step_ms",
 )
 

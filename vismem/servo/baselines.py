@@ -310,6 +310,8 @@ class _IBVSAlongPath(PotentialController):
     ):
         super().__init__(path, K_camera, shared or PotentialConfig())
         self.bcfg = cfg
+        #: the homographies of the last step with any direct one (predicting while blind)
+        self._last_G = None
         # the shared machinery keys its path-phase behaviour on "potential"; the record says
         # "ibvs" (see _out)
         #: current segment i: servo M_i towards ψ{i+1}

@@ -35,6 +35,12 @@ local scale of ``t_G_i`` at the point (sqrt |det J|) is within
 of J, ≈ cos of the relative tilt) is ≥ ``min_anisotropy``: a real tracker
 cannot follow a point whose appearance is that far from its path image.
 
+Losing the view (an occluder): while no M_i has N_M visible points, or no t_G_i
+can be fitted at all (blind), the camera stops and i* is kept; the homographies of
+the last step that had the view keep predicting the hidden points, searched for
+±``blind_search_px`` until they enter again (fits on the few points an occluder
+leaves, all in one strip, extrapolate tens of pixels off elsewhere).
+
 Failures are statuses with a reason, never exceptions: "stall: ...",
 "lost: ...". The controller never reads simulator ground truth.
 """
@@ -177,11 +183,15 @@ class PotentialConfig:
     max_blind_steps: int = option(
         50,
         doc="fail with 'lost' after this many steps without any direct t_H_i (meanwhile the "
-        "camera stops and the points are searched for again)",
+        "camera stops and the points are searched for again with the last good homographies; "
+        "it also stops, for at most stall_steps, while no M_i has N_M visible points)",
         min=1,
     )
     blind_search_px: int = option(
-        12, doc="search radius of entering points while blind", unit="px", min=1
+        12,
+        doc="search radius of entering points while the view is lost",
+        unit="px",
+        min=1,
     )
     max_tracked: int = option(250, doc="cap on the number of tracked points", min=8)
     max_points_per_set: int = option(
@@ -425,7 +435,12 @@ class PotentialController:
         self.tracked_flag = np.zeros(U, bool)
         self.cooldown = np.full(U, -1, np.int64)
         self.G = [None] * (N + 1)
-        self._last_G = None
+        #: (t_G_i, H source, inliers) of the last step that saw the view (a set with N_M
+        #: visible points): what predicts the hidden points while the view is lost
+        self._last_good: tuple[list, np.ndarray, np.ndarray] | None = None
+        #: the view was lost at the previous step (blind, or no set with N_M visible points)
+        self._searching = False
+        self._lost_steps = 0  # steps without the view in a row, blind or not
         self._app = [None] * (N + 1)
         self.n_inliers = np.zeros(N + 1, np.int64)
         self.H_src = np.zeros(N + 1, np.int8)
@@ -788,6 +803,48 @@ class PotentialController:
             if ok.any():
                 self._add_tracked(gm[ok], uv_r[ok], np.full(int(ok.sum()), int(i), np.int64))
 
+    def _search(self, image: np.ndarray) -> None:
+        """Entries predicted by the last good homographies, searched ±``blind_search_px``.
+
+        While the view is lost (an occluder, say) the camera stands still, so the
+        homographies of the last step that saw the view still predict where the hidden
+        points reappear; fits on the few points an occluder leaves, all in one strip of the
+        image, extrapolate tens of pixels off across the rest of it.
+        """
+        if self._last_good is None:
+            return
+        current = self.G, self._app, self.H_src, self.n_inliers
+        G, H_src, n_inliers = self._last_good
+        self.G, self._app = list(G), [None] * (self.N + 1)
+        self.H_src, self.n_inliers = H_src.copy(), n_inliers.copy()
+        self._enter(image, blind=True)
+        self.G, self._app, self.H_src, self.n_inliers = current
+
+    def _view_lost(self, blind: bool) -> None:
+        """A step without the view, the camera standing still: ``blind`` (no direct t_G_i)
+        fails 'lost' after ``max_blind_steps`` such steps in a row; a hold with direct
+        t_G_i but no M_i with N_M visible points counts as a step without progress, and
+        fails 'lost' once there were ``stall_steps`` of those."""
+        cfg = self.cfg
+        self._searching = True
+        self._lost_steps += 1
+        if blind:
+            self._blind += 1
+            if self._blind > cfg.max_blind_steps:
+                self.status = "failed"
+                self.reason = (
+                    f"lost: no path image has {cfg.n_h} tracked points for {self._blind} steps"
+                )
+            return
+        self._blind = 0
+        self._no_progress += 1
+        if self._no_progress >= cfg.stall_steps:
+            self.status = "failed"
+            self.reason = (
+                f"lost: no matching set has N_M = {cfg.n_m} visible points, {self._lost_steps} "
+                f"steps without the view ({self._no_progress} without progress)"
+            )
+
     # ------------------------------------------------------------------ steps 5-7
     def _decompose(self, i: int):
         """Decomposition of t_H_i: points in front, then the normal nearest the previous one.
@@ -895,27 +952,19 @@ class PotentialController:
         t2 = time.perf_counter()
         if not np.any(self.H_src == H_DIRECT):
             # blind (e.g. an occluder hides the view): stop, and keep predicting with the last
-            # homographies (the camera does not move) so the points can enter again
-            self._blind += 1
-            if self._last_G is not None:
-                self.G = list(self._last_G)
-                self._app = [None] * (N + 1)
-                self._enter(image_t, blind=True)
+            # good homographies (the camera does not move) so the points can enter again
+            self._search(image_t)
             t3 = time.perf_counter()
             tm.update(track=(t1 - t0 + t3 - t2) * 1e3, homographies=(t2 - t1) * 1e3, control=0.0)
-            if self._blind > cfg.max_blind_steps:
-                self.status = "failed"
-                self.reason = (
-                    f"lost: no path image has {cfg.n_h} tracked points for {self._blind} steps"
-                )
+            self._view_lost(blind=True)
             self._k += 1
-            self.H_src = np.zeros(N + 1, np.int8)
             return self._record(np.zeros(6), np.zeros(6), np.nan, 0, 0, np.nan, np.nan, 0.0, tm)
-        self._blind = 0
-        self._last_G = list(self.G)
         # 3. re-anchoring, entries, then visibility and removal
         self._anchor(image_t)
-        self._enter(image_t)
+        if self._searching:
+            self._search(image_t)
+        else:
+            self._enter(image_t)
         t3 = time.perf_counter()
         inside = self._in_C_free(self.trk_uv)
         vis = self._visibility()
@@ -933,6 +982,25 @@ class PotentialController:
         # 4. i*: the largest i whose M_i has >= N_M visible points
         counts = np.array([int(np.sum(vis[:, i] & self.in_M[i, self.trk_g])) for i in range(N)])
         good = np.flatnonzero(counts >= self.n_m_eff)
+        if not len(good) and self.phase == "potential" and self._last_good is not None:
+            # the view is lost although a few points are left (an occluder covers most of
+            # it): moving on homographies fitted to that strip would take the camera away
+            # from where the last good ones predict the hidden points; stop, keep i*, search
+            tm.update(
+                track=(t1 - t0 + t3 - t2) * 1e3,
+                homographies=(t2 - t1 + t4 - t3) * 1e3,
+                control=0.0,
+            )
+            self._view_lost(blind=False)
+            self._k += 1
+            n_sel = int(counts[self.i_star])
+            V_sizes = vis.sum(axis=0)
+            return self._record(
+                np.zeros(6), np.zeros(6), np.nan, n_sel, 0, np.nan, np.nan, 0.0, tm, V_sizes
+            )
+        self._blind = self._lost_steps = 0
+        self._searching = False
+        self._last_good = (list(self.G), self.H_src.copy(), self.n_inliers.copy())
         if len(good):
             self.i_star = int(good[-1])
         elif counts.max(initial=0) > 0:

@@ -22,6 +22,7 @@ from vismem.control import saturate
 from vismem.geometry import pose_inv, theta_u
 from vismem.options import option
 from vismem.path import ImagePath
+from vismem.servo.controller import H_DIRECT
 
 TIMING_PARTS = ("render", "track", "homographies", "control", "robot")
 
@@ -341,8 +342,12 @@ def _finish(result: RunResult, poses: list, controller_cfg, cfg: LoopConfig) -> 
     s["pp_path_length_px"] = float(np.sum(np.linalg.norm(np.diff(pp, axis=0), axis=1)))
     tilts = [tilt_deg(p) for p in poses]
     s["max_tilt_deg"] = float(max(tilts)) if tilts else math.nan
-    vis = np.array(rows["visible_selected"]) if rows["visible_selected"] else np.zeros(0)
-    s["min_visible"] = int(vis.min()) if len(vis) else 0
+    # blind steps (no direct t_H_i: an occluder, say) see nothing by definition; the
+    # visibility constraint is read over the steps that had the view
+    vis = np.asarray(rows["visible_selected"], np.int64).reshape(-1)
+    sighted = np.array([np.any(np.asarray(h) == H_DIRECT) for h in rows["H_source"]], bool)
+    s["min_visible"] = int(vis[sighted].min()) if sighted.any() else 0
+    s["blind_steps"] = int(np.sum(~sighted))
     T = np.array(rows["timing_ms"]) if rows["timing_ms"] else np.zeros((0, len(TIMING_PARTS)))
     total = T.sum(axis=1) if len(T) else np.zeros(0)
     s["median_step_ms"] = float(np.median(total)) if len(total) else math.nan

@@ -86,6 +86,7 @@ METRIC_COLUMNS = {
     "rotation_deg": "rotation traversed (°)",
     "max_tilt_deg": "max tilt (°)",
     "min_visible": "min visible of M_i*",
+    "blind_steps": "blind steps (no direct t_H_i)",
     "median_step_ms": "median step (ms)",
 }
 #: columns where "baseline / proposed" is meaningful
