@@ -29,7 +29,7 @@ from vismem.servo.baselines import (
     make_baseline,
     plan_segments,
 )
-from vismem.servo.controller import PotentialConfig
+from vismem.servo.controller import PotentialConfig, PotentialController
 from vismem.servo.loop import LoopConfig, pose_error, run_closed_loop
 from vismem.sim import FreeCamera, plane_homography
 from vismem.stages.plan_path import apply_rotations
@@ -150,6 +150,15 @@ def test_baseline_converges_on_an_easy_path(runs, method):
     assert all(h.phase in ("ibvs", "final") for h in ctrl.history)
     assert np.isfinite(np.array(res.rows["pp_in_psi0"])).all()
     assert len(res.rows["twist"]) == res.steps
+    # the potential's own steps 1-3 and 7, convergence rule included: the mean of the last
+    # final_hold_steps estimates of X_t within both tolerances
+    assert type(ctrl).perceive is PotentialController.perceive
+    assert type(ctrl).final_step is PotentialController.final_step
+    cfg = ctrl.cfg
+    X = np.mean(ctrl._X, axis=0)
+    assert len(ctrl._X) == cfg.final_hold_steps
+    assert np.linalg.norm(X[:3]) <= cfg.final_tol_translation
+    assert np.degrees(np.linalg.norm(X[3:])) <= cfg.final_tol_rotation_deg
 
 
 def test_sequential_reaches_each_intermediate_image_in_turn(sp, runs):

@@ -219,3 +219,20 @@ def test_summary_reads_min_visible_over_the_steps_with_the_view():
     empty.rows = {k: [] for k in rows}
     _finish(empty, [], None, LoopConfig())
     assert empty.summary["blind_steps"] == 0 and empty.summary["min_visible"] == 0
+
+
+def test_perceive_is_the_front_end_of_step():
+    """The public steps 1-3 (perceive) of a fresh controller see what its step sees."""
+    sp = _path("small")
+    img = sp.renderer.render(sp.poses[0])
+    a = PotentialController(sp.path, sp.renderer.K, PotentialConfig())
+    b = PotentialController(sp.path, sp.renderer.K, PotentialConfig())
+    p = a.perceive(img)
+    out = b.step(img)
+    assert not p.blind and p.visible.shape == (len(a.trk_g), sp.path.N + 1)
+    assert np.array_equal(p.V_sizes, out.V_sizes)
+    assert int(p.visible_in_M[out.i_star]) == out.n_visible_selected >= N_M
+    assert np.array_equal(a.trk_uv, b.trk_uv) and np.array_equal(a.H_src, out.H_source)
+    blank = np.full_like(img, 128)
+    q = a.perceive(blank)
+    assert q.blind and q.visible.shape == (0, sp.path.N + 1) and not np.any(a.H_src)

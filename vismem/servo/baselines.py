@@ -5,12 +5,15 @@ the same thing: the same KLT tracking with forward–backward check, the same
 homographies ``t_G_i`` (direct from ≥ N_h tracked points, else composed), the
 same predicted entries refined on their path image, the same C_free and
 visibility rule, and the same final convergence to ψN (the 2.5D law of
-:func:`vismem.control.final_law` on ``t_H_N`` with the potential's gain and
-tolerances). They are subclasses of
-:class:`~vismem.servo.controller.PotentialController` that replace its steps
-4–6 (i*, potential, force) by IBVS towards the path images; every front-end
-option is read from the :class:`~vismem.servo.controller.PotentialConfig`
-passed as ``shared``.
+:func:`vismem.control.final_law` on ``t_H_N`` with the potential's gain,
+tolerances and convergence rule: the mean of the last ``final_hold_steps``
+estimates of X_t within both tolerances). They are subclasses of
+:class:`~vismem.servo.controller.PotentialController` that call its public steps
+— :meth:`~vismem.servo.controller.PotentialController.perceive` (steps 1–3) and
+:meth:`~vismem.servo.controller.PotentialController.final_step` (step 7) — and
+replace its steps 4–6 (i*, potential, force) by IBVS towards the path images;
+every front-end option is read from the
+:class:`~vismem.servo.controller.PotentialConfig` passed as ``shared``.
 
 ``ibvs-sequential`` (:class:`IBVSSequentialController`, the paper's reference
 [18]). Offline, each ``i_H_{i+1}`` of the path is decomposed into
@@ -67,7 +70,7 @@ from typing import Literal
 
 import numpy as np
 
-from vismem.control import damped_pinv, final_law
+from vismem.control import damped_pinv
 from vismem.geometry import (
     decompose_homography,
     interaction_matrix_scaled,
@@ -82,7 +85,6 @@ from vismem.options import option
 from vismem.path import ImagePath
 from vismem.servo.controller import (
     H_DIRECT,
-    H_NONE,
     PotentialConfig,
     PotentialController,
     StepOutput,
@@ -310,8 +312,6 @@ class _IBVSAlongPath(PotentialController):
     ):
         super().__init__(path, K_camera, shared or PotentialConfig())
         self.bcfg = cfg
-        #: the homographies of the last step with any direct one (predicting while blind)
-        self._last_G = None
         # the shared machinery keys its path-phase behaviour on "potential"; the record says
         # "ibvs" (see _out)
         #: current segment i: servo M_i towards ψ{i+1}
@@ -322,53 +322,6 @@ class _IBVSAlongPath(PotentialController):
         self._few = 0
         #: (segment, step it started, step ψ{i+1} was reached or -1)
         self.segment_log: list[list[int]] = [[0, 0, -1]]
-
-    # -------------------------------------------------------------- front end (steps 1-3)
-    def _front_end(self, image: np.ndarray) -> tuple[np.ndarray | None, dict[str, float]]:
-        """Steps 1-3 of the potential, in its order: track, fit/compose t_G_i, anchor, enter,
-        drop. Returns the visibility (n, N+1), or None when blind (no direct t_G_i; the last
-        homographies keep predicting entries, as the potential does through an occlusion)."""
-        N = self.N
-        t0 = time.perf_counter()
-        if self._k == 0:
-            self._init(image)
-        if len(self.trk_g):
-            uv, ok = self.tracker.track(image, self.trk_uv)
-            self.trk_uv = uv
-            self._keep_tracked(ok)
-        else:
-            self.tracker.set_reference(image)
-        t1 = time.perf_counter()
-        # the direct window, entries and removals follow i*: make it the current segment
-        self.i_star = min(self.segment, N - 1)
-        self._homographies()
-        t2 = time.perf_counter()
-        if not np.any(self.H_src == H_DIRECT):
-            if self._last_G is not None:
-                self.G = list(self._last_G)
-                self._app = [None] * (N + 1)
-                self._enter(image)
-            self.H_src = np.zeros(N + 1, np.int8)
-            t3 = time.perf_counter()
-            return None, {"track": (t1 - t0 + t3 - t2) * 1e3, "homographies": (t2 - t1) * 1e3}
-        self._last_G = list(self.G)
-        self._anchor(image)
-        self._enter(image)
-        t3 = time.perf_counter()
-        keep = self._in_C_free(self.trk_uv)
-        vis = self._visibility()
-        keep &= vis.any(axis=1)
-        keep &= self.latest[self.trk_g] >= self.i_star
-        self._keep_tracked(keep)
-        vis = vis[keep]
-        if self.phase == "final" and self.H_src[N] == H_DIRECT:
-            # as the potential: the final law reads t_H_N, refitted on the re-anchored points
-            bad = self._refit(N)
-            if bad is not None:
-                vis = vis[~bad]
-        t4 = time.perf_counter()
-        tm = {"track": (t1 - t0 + t3 - t2) * 1e3, "homographies": (t2 - t1 + t4 - t3) * 1e3}
-        return vis, tm
 
     def _servo_points(self, vis: np.ndarray, i: int) -> tuple[np.ndarray, np.ndarray]:
         """Tracked rows of M_i's points visible as points of ψ{i+1}, and their rows in ψ{i+1}."""
@@ -394,7 +347,7 @@ class _IBVSAlongPath(PotentialController):
             kind = "current"
         L = None
         if kind in ("current", "mean"):
-            dec = self._decompose(j)
+            dec = self.decompose(j)
             rho = rho_ratios(dec, xy)
             if np.all(np.isfinite(rho)) and np.all(rho > 0):
                 L = interaction_matrix_scaled(xy, rho)
@@ -411,40 +364,16 @@ class _IBVSAlongPath(PotentialController):
     def _tilt(self, j: int) -> float:
         if self.G[j] is None:
             return math.nan
-        dec = self._decompose(j)
+        dec = self.decompose(j)
         n_t = dec.R @ dec.n
         return float(np.degrees(np.arccos(np.clip(abs(n_t[2]), 0.0, 1.0))))
 
     # -------------------------------------------------------------- step 7 (shared)
-    def _final(self, vis: np.ndarray) -> tuple[np.ndarray, float, float, int]:
-        """The potential's final phase: 2.5D law on t_H_N with its gain and tolerances."""
-        cfg, N = self.cfg, self.N
-        nN = int(vis[:, N].sum())
-        if self.H_src[N] == H_NONE or nN < 4:
-            self.status, self.reason = "failed", "lost: ψN's points left the view"
-            return np.zeros(6), math.nan, math.nan, nN
-        dec = self._decompose(N)
-        tu = theta_u(dec.R)
-        n_t = dec.R @ dec.n
-        tilt = float(np.degrees(np.arccos(np.clip(abs(n_t[2]), 0.0, 1.0))))
-        err = float(np.linalg.norm(np.r_[dec.t_over_d, tu]))
-        within = (
-            np.linalg.norm(dec.t_over_d) <= cfg.final_tol_translation
-            and np.degrees(np.linalg.norm(tu)) <= cfg.final_tol_rotation_deg
-        )
-        self._hold = self._hold + 1 if within else 0
-        twist = final_law(dec.R, dec.t_over_d, cfg.final_gain)
-        if self._hold >= cfg.final_hold_steps:
-            self.status, self.reason = "converged", "converged"
-            twist = np.zeros(6)
-        self._stall(N + 1, err, "final")
-        return twist, err, tilt, nN
-
     def _enter_final(self) -> None:
         self.phase = "final"
         self.segment = self.N - 1
         self._stall_rank, self._stall_ref, self._stall_count = -1, np.inf, 0
-        logger.debug("%s step %d: final 2.5D law", self.method, self._k)
+        logger.debug("%s step %d: final 2.5D law", self.method, self.k)
 
     # -------------------------------------------------------------- failures
     def _stall(self, rank: int, value: float, what: str) -> None:
@@ -489,7 +418,7 @@ class _IBVSAlongPath(PotentialController):
         return (
             self.H_src[self.N] == H_DIRECT
             and int(vis[:, self.N].sum()) >= cfg.final_switch_min_points
-            and self._overlap_N() >= cfg.final_switch_overlap
+            and self.overlap_N() >= cfg.final_switch_overlap
         )
 
     def step(self, image_t: np.ndarray) -> BaselineStep:
@@ -497,20 +426,20 @@ class _IBVSAlongPath(PotentialController):
         cfg = self.cfg
         if self.status != "running":
             return self._out(np.zeros(6), np.zeros(6), 0, np.nan, np.nan, 0.0, {}, None)
-        vis, tm = self._front_end(image_t)
+        # steps 1-3 of the potential; the direct window, entries and removals follow i*:
+        # make it the current segment
+        self.i_star = min(self.segment, self.N - 1)
+        p = self.perceive(image_t)
+        tm = p.timings
         t4 = time.perf_counter()
-        if vis is None:
-            self._blind += 1
+        if p.blind:
+            # the camera stops (perceive counted the step; 'lost' past max_blind_steps)
             self._on_blind()
-            if self._blind > cfg.max_blind_steps:
-                self.status = "failed"
-                self.reason = (
-                    f"lost: no path image has {cfg.n_h} tracked points for {self._blind} steps"
-                )
             tm["control"] = 0.0
-            self._k += 1
+            self.k += 1
             return self._out(np.zeros(6), np.zeros(6), 0, np.nan, np.nan, 0.0, tm, None)
-        self._blind = 0
+        self.view_regained()
+        vis = p.visible
         err_px, sigma, final_err, n_sel = math.nan, math.nan, math.nan, 0
         star_uv = None
         twist_s = np.zeros(6)
@@ -518,13 +447,19 @@ class _IBVSAlongPath(PotentialController):
             twist_s, err_px, sigma, n_sel, star_uv = self._path_phase(vis)
         tilt = self._tilt(min(self.segment + 1, self.N)) if self.phase != "final" else math.nan
         if self.phase == "final" and self.status == "running":
-            twist_s, final_err, tilt, n_sel = self._final(vis)
+            # the potential's final law and convergence rule; the stall rule is the baselines'
+            fin = self.final_step(p)
+            twist_s, final_err, tilt, n_sel = (
+                fin.twist_scaled, fin.error, fin.tilt_deg, fin.n_visible_N
+            )  # fmt: skip
+            if not fin.lost:
+                self._stall(self.N + 1, fin.error, "final")
         if self.status != "running":
             twist_s = np.zeros(6)
         twist = np.r_[cfg.plane_distance_m * twist_s[:3], twist_s[3:]]
         tm["control"] = (time.perf_counter() - t4) * 1e3
-        self._k += 1
-        out = self._out(twist, twist_s, n_sel, final_err, tilt, self._overlap_N(), tm, vis, star_uv)
+        self.k += 1
+        out = self._out(twist, twist_s, n_sel, final_err, tilt, self.overlap_N(), tm, vis, star_uv)
         out.ibvs_error_px, out.plan_sigma = err_px, sigma
         return out
 
@@ -533,7 +468,7 @@ class _IBVSAlongPath(PotentialController):
     ) -> BaselineStep:
         V_sizes = None if vis is None else vis.sum(axis=0)
         self.i_star = min(self.segment, self.N - 1)
-        base = self._record(
+        base = self.record(
             twist, twist_s, np.nan, n_sel, 0, final_err, tilt, overlap, tm, V_sizes, star_uv
         )
         out = BaselineStep(
@@ -597,7 +532,7 @@ class IBVSSequentialController(_IBVSAlongPath):
         c = self.bcfg
         i = self.segment
         seg = self.plan[i]
-        tau = (self._k - self._seg_start) * self.dt_s
+        tau = (self.k - self._seg_start) * self.dt_s
         sigma, dsig = _profile(c.profile, tau / seg.duration_s if seg.duration_s > 0 else 1.0)
         sigma_dot = dsig / seg.duration_s if seg.duration_s > 0 else 0.0
         plan_done = tau >= seg.duration_s
@@ -622,12 +557,12 @@ class IBVSSequentialController(_IBVSAlongPath):
             return np.zeros(6), err, sigma, len(rows), star_uv
         self._within = self._within + 1 if err <= c.reach_tol_px else 0
         if self._within >= c.reach_hold_steps:
-            self.segment_log[-1][2] = self._k
+            self.segment_log[-1][2] = self.k
             self.segment += 1
-            self._seg_start = self._k + 1
+            self._seg_start = self.k + 1
             self._within = 0
-            self.segment_log.append([self.segment, self._k + 1, -1])
-            logger.debug("ibvs-sequential step %d: reached ψ%d (%.2f px)", self._k, i + 1, err)
+            self.segment_log.append([self.segment, self.k + 1, -1])
+            logger.debug("ibvs-sequential step %d: reached ψ%d (%.2f px)", self.k, i + 1, err)
         self._stall(2 * i + 1, err, "error_px")
         return twist, err, sigma, len(rows), star_uv
 
@@ -663,12 +598,12 @@ class IBVSSwitchingController(_IBVSAlongPath):
             need = max(c.switch_min_points, math.ceil(c.switch_min_fraction * self._M_sizes[nxt]))
             if n_vis < need:
                 break
-            self.segment_log[-1][2] = self._k
+            self.segment_log[-1][2] = self.k
             self.segment = nxt
-            self.segment_log.append([nxt, self._k, -1])
+            self.segment_log.append([nxt, self.k, -1])
             self._few = 0
             logger.debug(
-                "ibvs-switching step %d: switch to ψ%d (%d visible)", self._k, nxt + 1, n_vis
+                "ibvs-switching step %d: switch to ψ%d (%d visible)", self.k, nxt + 1, n_vis
             )
         i = self.segment
         if i == N - 1 and self._close_to_N(vis):

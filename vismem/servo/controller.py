@@ -3,7 +3,10 @@
 :class:`PotentialController` sees only the live images, the image path
 (:class:`~vismem.path.ImagePath`: path images, their points with identities,
 the matching sets M_i and ``i_H_{i+1}``) and the camera intrinsics. Each
-:meth:`~PotentialController.step` runs DESIGN.md §3 steps 1–7:
+:meth:`~PotentialController.step` runs DESIGN.md §3 steps 1–7; steps 1–3 are
+:meth:`~PotentialController.perceive` (returning a :class:`Perception`) and step 7
+is :meth:`~PotentialController.final_step`, public so that the baselines
+(:mod:`vismem.servo.baselines`) see and converge exactly as the potential does:
 
 1. track the tracked points by KLT with a forward–backward check; re-anchor a
    few of them per frame on their path image (translation-only KLT drifts
@@ -328,6 +331,47 @@ class StepOutput:
         return [H_SOURCE_NAMES[int(s)] for s in self.H_source]
 
 
+@dataclass
+class Perception:
+    """What steps 1-3 of §III-B made of one camera image ψt (:meth:`PotentialController.perceive`).
+
+    The tracked points themselves, their path images and the homographies stay on the
+    controller (``trk_uv``, ``trk_g``, ``G``, ``H_src``); this is what a control law reads.
+    """
+
+    #: no t_G_i could be fitted directly (an occluder over the view, say): the camera stops
+    blind: bool
+    #: (n, N+1) tracked point n visible as a point of ψ_i (the sets V_i); (0, N+1) when blind
+    visible: np.ndarray
+    #: (N,) visible points of each matching set M_i
+    visible_in_M: np.ndarray
+    #: ms per part: track, homographies
+    timings: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def V_sizes(self) -> np.ndarray:
+        """|V_i| for each path image i, (N+1,)."""
+        return self.visible.sum(axis=0)
+
+
+@dataclass
+class FinalStep:
+    """One step of the final 2.5D law (§III-B.7, :meth:`PotentialController.final_step`)."""
+
+    #: (v/d, ω) commanded; zero once converged or lost
+    twist_scaled: np.ndarray
+    #: |X_t| of this step's estimate (t/d and θu stacked); NaN when ψN is lost
+    error: float
+    #: |mean of the last ``final_hold_steps`` estimates of X_t|, what convergence reads
+    mean_error: float
+    #: tilt of the optical axis from the plane normal of t_H_N, degrees (NaN when lost)
+    tilt_deg: float
+    #: visible points of ψN
+    n_visible_N: int
+    #: ψN's points left the view (t_H_N not available, or fewer than 4 of them): failed
+    lost: bool = False
+
+
 def _polygon_overlap(poly: np.ndarray, w: int, h: int) -> float:
     """Area fraction of the convex quadrilateral ``poly`` (4, 2) inside the image rectangle."""
     rect = np.array([[-0.5, -0.5], [w - 0.5, -0.5], [w - 0.5, h - 0.5], [-0.5, h - 0.5]])
@@ -425,7 +469,8 @@ class PotentialController:
         self.K_path = Ks
         self.tracker = KLTTracker(cfg.tracker)
         self.history: list[StepOutput] = []
-        self._k = 0
+        #: index t of the camera image ψt being processed (steps done so far)
+        self.k = 0
         # tracked set: global index, position, image it entered from, last anchoring step
         self.trk_g = np.zeros(0, np.int64)
         self.trk_uv = np.zeros((0, 2))
@@ -454,7 +499,6 @@ class PotentialController:
         self.reason = ""
         self._blind = 0
         self._X: list[np.ndarray] = []
-        self._hold = 0  # consecutive converged steps; used by the baselines' final law
         self._best_rank = -1
         self._best_value = np.inf
         self._best_ahead = 0
@@ -569,7 +613,7 @@ class PotentialController:
         self.trk_g = np.concatenate([self.trk_g, g])
         self.trk_uv = np.concatenate([self.trk_uv, uv])
         self.trk_src = np.concatenate([self.trk_src, src])
-        self.trk_anchor = np.concatenate([self.trk_anchor, np.full(len(g), self._k)])
+        self.trk_anchor = np.concatenate([self.trk_anchor, np.full(len(g), self.k)])
         self.trk_fail = np.concatenate([self.trk_fail, np.zeros(len(g), np.int64)])
         self.tracked_flag[g] = True
 
@@ -693,7 +737,7 @@ class PotentialController:
         if n == 0:
             return
         budget = cfg.anchor_per_step if self.phase == "potential" else cfg.anchor_per_step_final
-        if self._k % cfg.anchor_every:
+        if self.k % cfg.anchor_every:
             return
         if self.phase == "final" and self.H_src[self.N] == H_DIRECT:
             # the final law reads t_H_N: locate ψN's points on ψN's own templates, so that at
@@ -712,7 +756,7 @@ class PotentialController:
                 if self.H_src[l] == H_DIRECT and self.pos[l, self.trk_g[oldest]] >= 0
             ]  # fmt: skip
             if not holders:
-                self.trk_anchor[oldest] = self._k
+                self.trk_anchor[oldest] = self.k
                 return
             j = holders[-1]
             self.trk_src[oldest] = j
@@ -731,7 +775,7 @@ class PotentialController:
         self.trk_uv[sel[ok]] = uv[ok]
         self.trk_fail[sel[ok]] = 0
         self.trk_fail[sel[~ok]] += 1
-        self.trk_anchor[sel] = self._k
+        self.trk_anchor[sel] = self.k
         bad = self.trk_fail >= 3
         if bad.any():
             self._keep_tracked(~bad)
@@ -770,7 +814,7 @@ class PotentialController:
         cand_g, cand_uv, cand_src = [], [], []
         for i in order:
             g = self.img_g[i]
-            free = ~self.tracked_flag[g] & ~assigned[g] & (self.cooldown[g] <= self._k)
+            free = ~self.tracked_flag[g] & ~assigned[g] & (self.cooldown[g] <= self.k)
             free &= self.latest[g] >= self.i_star
             if not free.any():
                 continue
@@ -799,7 +843,7 @@ class PotentialController:
                 image, uv[m], self.path.images[int(i)].image, uv_i, self.G[int(i)], tracker_cfg
             )
             gm = g[m]
-            self.cooldown[gm[~ok]] = self._k + cfg.entry_cooldown_steps
+            self.cooldown[gm[~ok]] = self.k + cfg.entry_cooldown_steps
             if ok.any():
                 self._add_tracked(gm[ok], uv_r[ok], np.full(int(ok.sum()), int(i), np.int64))
 
@@ -846,7 +890,7 @@ class PotentialController:
             )
 
     # ------------------------------------------------------------------ steps 5-7
-    def _decompose(self, i: int):
+    def decompose(self, i: int):
         """Decomposition of t_H_i: points in front, then the normal nearest the previous one.
 
         As t_H_i → R (|t/d| small: the last millimetres of the final law) the normal of
@@ -919,7 +963,8 @@ class PotentialController:
         G = self.G_path[0, d] @ np.linalg.inv(self.G[d])
         return apply_homography(G, self.K[:2, 2][None])[0]
 
-    def _overlap_N(self) -> float:
+    def overlap_N(self) -> float:
+        """Fraction of ψN's border, predicted in ψt by t_G_N, that lies inside the image."""
         if self.G[self.N] is None:
             return 0.0
         wN, hN = self.path.images[self.N].size
@@ -930,14 +975,18 @@ class PotentialController:
         return _polygon_overlap(apply_homography(self.G[self.N], border), *self.size)
 
     # ------------------------------------------------------------------ the step
-    def step(self, image_t: np.ndarray) -> StepOutput:
-        """Process the camera image ψt (grey uint8) and return the commanded twist."""
-        cfg, N = self.cfg, self.N
-        if self.status != "running":
-            return self._record(np.zeros(6), np.zeros(6), 0.0, 0, 0, np.nan, np.nan, 0.0, {})
-        tm: dict[str, float] = {}
+    def perceive(self, image_t: np.ndarray) -> Perception:
+        """Steps 1-3 of §III-B on the camera image ψt: track, fit or compose t_G_i, re-anchor,
+        let predicted points enter C_free, update the sets V_i and drop what left them.
+
+        The direct fits are made for i near :attr:`i_star` (``direct_window``): a caller
+        with its own notion of progress along the path sets it first. When blind (no direct
+        t_G_i) the last good homographies keep predicting the entries, the blind step is
+        counted (``max_blind_steps``, status "failed" past it) and the camera must stop.
+        """
+        N = self.N
         t0 = time.perf_counter()
-        if self._k == 0:
+        if self.k == 0:
             self._init(image_t)
         # 1. tracking
         if len(self.trk_g):
@@ -955,10 +1004,9 @@ class PotentialController:
             # good homographies (the camera does not move) so the points can enter again
             self._search(image_t)
             t3 = time.perf_counter()
-            tm.update(track=(t1 - t0 + t3 - t2) * 1e3, homographies=(t2 - t1) * 1e3, control=0.0)
             self._view_lost(blind=True)
-            self._k += 1
-            return self._record(np.zeros(6), np.zeros(6), np.nan, 0, 0, np.nan, np.nan, 0.0, tm)
+            tm = {"track": (t1 - t0 + t3 - t2) * 1e3, "homographies": (t2 - t1) * 1e3}
+            return Perception(True, np.zeros((0, N + 1), bool), np.zeros(N, np.int64), tm)
         # 3. re-anchoring, entries, then visibility and removal
         self._anchor(image_t)
         if self._searching:
@@ -978,37 +1026,85 @@ class PotentialController:
             bad = self._refit(N)
             if bad is not None:
                 vis = vis[~bad]
-        t4 = time.perf_counter()
-        # 4. i*: the largest i whose M_i has >= N_M visible points
         counts = np.array([int(np.sum(vis[:, i] & self.in_M[i, self.trk_g])) for i in range(N)])
+        t4 = time.perf_counter()
+        tm = {"track": (t1 - t0 + t3 - t2) * 1e3, "homographies": (t2 - t1 + t4 - t3) * 1e3}
+        return Perception(False, vis, counts, tm)
+
+    def view_regained(self) -> None:
+        """This step saw the view: its homographies become the last good ones (those that
+        predict the hidden points if the view is lost again)."""
+        self._blind = self._lost_steps = 0
+        self._searching = False
+        self._last_good = (list(self.G), self.H_src.copy(), self.n_inliers.copy())
+
+    def final_step(self, p: Perception) -> FinalStep:
+        """Step 7 of §III-B: the 2.5D law F_a = -ε X_t on the decomposition of t_H_N.
+
+        Converged (status "converged", zero twist) once the mean of the last
+        ``final_hold_steps`` estimates of X_t has |t/d| ≤ ``final_tol_translation`` and an
+        angle ≤ ``final_tol_rotation_deg``: image noise makes a single estimate of a
+        near-identity pose jitter by ~0.02°. Fails "lost" when ψN's points left the view.
+        """
+        cfg, N = self.cfg, self.N
+        nN = int(p.visible[:, N].sum())
+        if self.H_src[N] == H_NONE or nN < 4:
+            self.status, self.reason = "failed", "lost: ψN's points left the view"
+            return FinalStep(np.zeros(6), np.nan, np.nan, np.nan, nN, lost=True)
+        dec = self.decompose(N)
+        tu = theta_u(dec.R)
+        n_t = dec.R @ dec.n
+        tilt = float(np.degrees(np.arccos(np.clip(abs(n_t[2]), 0.0, 1.0))))
+        err = float(np.linalg.norm(np.r_[dec.t_over_d, tu]))
+        self._X.append(np.r_[dec.t_over_d, tu])
+        self._X = self._X[-cfg.final_hold_steps :]
+        X_mean = np.mean(self._X, axis=0)
+        within = (
+            len(self._X) >= cfg.final_hold_steps
+            and np.linalg.norm(X_mean[:3]) <= cfg.final_tol_translation
+            and np.degrees(np.linalg.norm(X_mean[3:])) <= cfg.final_tol_rotation_deg
+        )
+        twist_s = final_law(dec.R, dec.t_over_d, cfg.final_gain)
+        if within:
+            self.status, self.reason = "converged", "converged"
+            twist_s = np.zeros(6)
+        return FinalStep(twist_s, err, float(np.linalg.norm(X_mean)), tilt, nN)
+
+    def step(self, image_t: np.ndarray) -> StepOutput:
+        """Process the camera image ψt (grey uint8) and return the commanded twist."""
+        cfg, N = self.cfg, self.N
+        if self.status != "running":
+            return self.record(np.zeros(6), np.zeros(6), 0.0, 0, 0, np.nan, np.nan, 0.0, {})
+        p = self.perceive(image_t)
+        tm = p.timings
+        t4 = time.perf_counter()
+        if p.blind:
+            tm["control"] = 0.0
+            self.k += 1
+            return self.record(np.zeros(6), np.zeros(6), np.nan, 0, 0, np.nan, np.nan, 0.0, tm)
+        vis, counts = p.visible, p.visible_in_M
+        # 4. i*: the largest i whose M_i has >= N_M visible points
         good = np.flatnonzero(counts >= self.n_m_eff)
         if not len(good) and self.phase == "potential" and self._last_good is not None:
             # the view is lost although a few points are left (an occluder covers most of
             # it): moving on homographies fitted to that strip would take the camera away
             # from where the last good ones predict the hidden points; stop, keep i*, search
-            tm.update(
-                track=(t1 - t0 + t3 - t2) * 1e3,
-                homographies=(t2 - t1 + t4 - t3) * 1e3,
-                control=0.0,
-            )
+            tm["control"] = 0.0
             self._view_lost(blind=False)
-            self._k += 1
+            self.k += 1
             n_sel = int(counts[self.i_star])
-            V_sizes = vis.sum(axis=0)
-            return self._record(
-                np.zeros(6), np.zeros(6), np.nan, n_sel, 0, np.nan, np.nan, 0.0, tm, V_sizes
+            return self.record(
+                np.zeros(6), np.zeros(6), np.nan, n_sel, 0, np.nan, np.nan, 0.0, tm, p.V_sizes
             )
-        self._blind = self._lost_steps = 0
-        self._searching = False
-        self._last_good = (list(self.G), self.H_src.copy(), self.n_inliers.copy())
+        self.view_regained()
         if len(good):
             self.i_star = int(good[-1])
         elif counts.max(initial=0) > 0:
             self.i_star = int(np.argmax(counts))
         i_star = self.i_star
-        V_sizes = vis.sum(axis=0)
+        V_sizes = p.V_sizes
         # 7. switch to the final law when close to ψN
-        overlap = self._overlap_N()
+        overlap = self.overlap_N()
         nN = int(V_sizes[N])
         if self.i_star != self._escalated_at:
             self._escalated_at = -1
@@ -1039,14 +1135,14 @@ class PotentialController:
             # attract (or cannot be brought further in) while enough of ψN's points are seen
             self.phase = "final"
             self._best_rank, self._best_value, self._no_progress = -1, np.inf, 0
-            logger.debug("step %d: switch to the final law (overlap %.2f)", self._k, overlap)
+            logger.debug("step %d: switch to the final law (overlap %.2f)", self.k, overlap)
         V = 0.0
         final_err = np.nan
         tilt = np.nan
         twist_s = np.zeros(6)
         if self.phase == "potential":
             j = min(i_star + 1, N)
-            dec = self._decompose(j)
+            dec = self.decompose(j)
             n_t = dec.R @ dec.n
             tilt = float(np.degrees(np.arccos(np.clip(abs(n_t[2]), 0.0, 1.0))))
             if len(att_uv):
@@ -1071,29 +1167,11 @@ class PotentialController:
             ahead = int(np.sum(vis.any(axis=1) & (self.latest[self.trk_g] > i_star)))
             self._progress(i_star, V, ahead)
         else:
-            if self.H_src[N] == H_NONE or nN < 4:
-                self.status, self.reason = "failed", "lost: ψN's points left the view"
-            else:
-                dec = self._decompose(N)
-                tu = theta_u(dec.R)
-                n_t = dec.R @ dec.n
-                tilt = float(np.degrees(np.arccos(np.clip(abs(n_t[2]), 0.0, 1.0))))
-                final_err = float(np.linalg.norm(np.r_[dec.t_over_d, tu]))
-                # convergence and progress on the mean of the last estimates: image noise
-                # makes a single estimate of a near-identity pose jitter by ~0.02°
-                self._X.append(np.r_[dec.t_over_d, tu])
-                self._X = self._X[-cfg.final_hold_steps :]
-                X_mean = np.mean(self._X, axis=0)
-                within = (
-                    len(self._X) >= cfg.final_hold_steps
-                    and np.linalg.norm(X_mean[:3]) <= cfg.final_tol_translation
-                    and np.degrees(np.linalg.norm(X_mean[3:])) <= cfg.final_tol_rotation_deg
-                )
-                twist_s = final_law(dec.R, dec.t_over_d, cfg.final_gain)
-                if within:
-                    self.status, self.reason = "converged", "converged"
-                    twist_s = np.zeros(6)
-                self._progress(N, float(np.linalg.norm(X_mean)))
+            fin = self.final_step(p)
+            twist_s, final_err, tilt = fin.twist_scaled, fin.error, fin.tilt_deg
+            if not fin.lost:
+                # progress on the mean of the last estimates, as convergence
+                self._progress(N, fin.mean_error)
         if self.status == "running" and self._no_progress >= cfg.stall_steps:
             self.status = "failed"
             what = f"V={V:.3g}" if self.phase == "potential" else f"|X_t|={final_err:.3g}"
@@ -1104,19 +1182,14 @@ class PotentialController:
         if self.status != "running":
             twist_s = np.zeros(6)
         twist = np.r_[cfg.plane_distance_m * twist_s[:3], twist_s[3:]]
-        t5 = time.perf_counter()
-        tm.update(
-            track=(t1 - t0 + t3 - t2) * 1e3,
-            homographies=(t2 - t1 + t4 - t3) * 1e3,
-            control=(t5 - t4) * 1e3,
-        )
+        tm["control"] = (time.perf_counter() - t4) * 1e3
         n_sel = (
             int(counts[i_star])
             if self.phase == "potential"
             else int(np.sum(vis[:, N] & self.in_M[N - 1, self.trk_g]))
         )
-        self._k += 1
-        return self._record(
+        self.k += 1
+        return self.record(
             twist,
             twist_s,
             V,
@@ -1130,7 +1203,7 @@ class PotentialController:
             att_uv,
         )
 
-    def _record(
+    def record(
         self,
         twist,
         twist_s,
@@ -1144,6 +1217,13 @@ class PotentialController:
         V_sizes=None,
         att_uv=None,
     ) -> StepOutput:
+        """Append this step's :class:`StepOutput` to :attr:`history` and return it.
+
+        ``twist`` (v [m/s], ω), ``twist_s`` (v/d, ω), the potential ``V``, the visible
+        points of the selected set ``n_sel``, the attracted points ``n_att``, |X_t|
+        ``final_err``, the estimated ``tilt`` (°), ψN's ``overlap``, the timings ``tm``
+        (ms), |V_i| ``V_sizes`` and the positions ``att_uv`` shown as attracted/desired.
+        """
         out = StepOutput(
             twist=np.asarray(twist, float),
             twist_scaled=np.asarray(twist_s, float),
