@@ -6,7 +6,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 WS ?= workspaces/paper
 
-.PHONY: venv test test-fast lint format demo bench clean
+.PHONY: venv test test-fast lint format demo bench study-a clean
 
 $(STAMP): pyproject.toml
 	test -d $(VENV) || $(PY) -m venv $(VENV)
@@ -36,6 +36,10 @@ demo: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/run_all.py
+
+# experiment A's sensitivity study; regenerates the tables of docs/EXPERIMENT-A.md
+study-a: $(STAMP)
+	$(BIN)/python benchmarks/study_experiment_a.py
 
 clean:
 	rm -rf $(VENV) .pytest_cache

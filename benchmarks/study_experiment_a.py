@@ -74,14 +74,14 @@ SENSITIVITY: list[tuple[str, str, dict]] = [
     ("C_free margins 20 px", "potential", {"servo": {"c_free_margin_px": (20.0,) * 4}}),
     ("C_free margins 80 px", "potential", {"servo": {"c_free_margin_px": (80.0,) * 4}}),
     ("defaults", "ibvs-sequential", {}),
-    ("defaults (≥ 20 points and ≥ 50 % of M_{i+1})", "ibvs-switching", {}),
-    ("≥ 20 points (N_M), no fraction", "ibvs-switching",
-     {"ibvs_switching": {"switch_min_fraction": 0.0}}),
-    ("≥ 8 points (N_h), no fraction", "ibvs-switching",
-     {"ibvs_switching": {"switch_min_fraction": 0.0, "switch_min_points": 8}}),
-    ("≥ 25 % of M_{i+1}", "ibvs-switching", {"ibvs_switching": {"switch_min_fraction": 0.25}}),
-    ("≥ 75 % of M_{i+1}", "ibvs-switching", {"ibvs_switching": {"switch_min_fraction": 0.75}}),
-    ("all of M_{i+1}", "ibvs-switching", {"ibvs_switching": {"switch_min_fraction": 1.0}}),
+    ("defaults (≥ 20 points of M_{i+1}, the potential's N_M)", "ibvs-switching", {}),
+    ("≥ 8 points (N_h)", "ibvs-switching", {"ibvs_switching": {"switch_min_points": 8}}),
+    ("… and ≥ 25 % of M_{i+1}", "ibvs-switching",
+     {"ibvs_switching": {"switch_min_fraction": 0.25}}),
+    ("… and ≥ 50 % (the default until this study)", "ibvs-switching",
+     {"ibvs_switching": {"switch_min_fraction": 0.5}}),
+    ("… and ≥ 75 %", "ibvs-switching", {"ibvs_switching": {"switch_min_fraction": 0.75}}),
+    ("… and all of M_{i+1}", "ibvs-switching", {"ibvs_switching": {"switch_min_fraction": 1.0}}),
 ]  # fmt: skip
 
 #: the U-turn of section 3 (x, y in metres, 0.3 m above the plane) and the across-corridor

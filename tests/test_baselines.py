@@ -51,10 +51,10 @@ def sp_rot(sp):
     return path, gt
 
 
-def _run(path, K, poses0, poses_goal, renderer, method, max_steps=3000):
+def _run(path, K, poses0, poses_goal, renderer, method, max_steps=3000, cfg=None):
     shared = PotentialConfig()
     loop = LoopConfig(max_steps=max_steps)
-    ctrl = make_baseline(method, path, K, None, shared, loop.dt_s)
+    ctrl = make_baseline(method, path, K, cfg, shared, loop.dt_s)
     res = run_closed_loop(
         path, shared, FreeCamera(poses0), renderer, loop, poses_goal, controller=ctrl
     )
@@ -72,10 +72,17 @@ def runs(sp):
 @pytest.fixture(scope="module")
 def runs_rot(sp, sp_rot):
     path, gt = sp_rot
-    return {
+    out = {
         m: _run(path, sp.renderer.K, gt[0], gt[-1], sp.renderer, m)
         for m in ("ibvs-sequential", "ibvs-switching")
     }
+    # ψ0 already sees N_M points of M_1, so by default switching leaves ψ1 at once; with
+    # half of M_1 required it has to servo towards the rotated ψ1 first
+    half = IBVSSwitchingConfig(switch_min_fraction=0.5)
+    out["ibvs-switching-half"] = _run(
+        path, sp.renderer.K, gt[0], gt[-1], sp.renderer, "ibvs-switching", cfg=half
+    )
+    return out
 
 
 def _closest(W: list[np.ndarray], T: np.ndarray) -> tuple[int, float, float]:
@@ -202,7 +209,14 @@ def test_180_degree_rotation_sequential_turns_switching_retreats(sp_rot, runs_ro
     W = np.array(seq.rows["w_T_c"])
     yaw = np.degrees(np.unwrap(np.arctan2(W[:, 1, 0], W[:, 0, 0])))
     assert np.abs(yaw - yaw[0]).max() == pytest.approx(180.0, abs=5.0)  # there and back
+    # by default switching skips the rotated ψ1 (ψ0 already sees N_M points of M_1) and
+    # so does not turn
     sw, sw_ctrl = runs_rot["ibvs-switching"]
+    assert sw.converged, sw.reason
+    assert sw_ctrl.segment_log[0][:2] == [0, 0] and sw_ctrl.segment_log[1][1] == 0
+    assert sw.summary["rotation_deg"] < 5.0
+    # made to servo towards ψ1, it shows IBVS's classic failure
+    sw, sw_ctrl = runs_rot["ibvs-switching-half"]
     assert not sw.converged
     assert sw.reason.startswith("lost"), sw.reason
     W = np.array(sw.rows["w_T_c"])

@@ -117,9 +117,8 @@ def test_experiment_A_potential_shorter_than_sequential(runs_A):
 @pytest.mark.slow
 @pytest.mark.xfail(
     strict=True,
-    reason="not reproduced: on this task potential 1217 px, ibvs-switching 1186 px; on the "
-    "paper task 1564 vs 1508 px, and 1341 px for switching at the potential's own N_M "
-    "(docs/EXPERIMENT-A.md)",
+    reason="not reproduced: on this task potential 1217 px, ibvs-switching 1144 px; on the "
+    "paper task 1564 vs 1341 px (docs/EXPERIMENT-A.md)",
 )
 def test_experiment_A_potential_shorter_than_switching(runs_A):
     pp = {m: r.summary["pp_path_length_px"] for m, r in runs_A.items()}
@@ -143,7 +142,7 @@ def test_potential_trajectory_independent_of_the_intermediate_views_positions(ru
     # §IV-B's argument made for a translation: with views b, c, d moved 4 cm across the
     # corridor (start and goal unchanged) the potential's trajectory stays where it was
     # (measured 1.0 % of the path length), the baselines', which head for the views, move
-    # (switching 2.3 %, sequential 3.3 %); docs/EXPERIMENT-A.md, section 3
+    # (switching 3.0 %, sequential 3.3 %); docs/EXPERIMENT-A.md, section 3
     moved = {}
     for m in METHODS:
         assert runs_shifted[m].converged, (m, runs_shifted[m].reason)
@@ -151,7 +150,8 @@ def test_potential_trajectory_independent_of_the_intermediate_views_positions(ru
         B, _ = resample_by_arc_length(_positions(runs_shifted[m]))
         moved[m] = float(np.mean(np.linalg.norm(A - B, axis=1))) / length
     assert moved["potential"] <= 0.015, moved
-    assert moved["potential"] < moved["ibvs-switching"] < moved["ibvs-sequential"], moved
+    others = min(moved["ibvs-switching"], moved["ibvs-sequential"])
+    assert moved["potential"] < 0.5 * others, moved
 
 
 @pytest.mark.slow

@@ -167,6 +167,10 @@ class IBVSSwitchingConfig:
         doc="L at the current points with ρ from t_H_{i+1} (current), at s* with ρ* "
         "(desired), or their mean",
     )
+    # the paper's rule is "as soon as enough points defining the next servoing are
+    # visible"; the only "enough" it defines for a set is N_M (the potential's i* rule), so
+    # the baseline uses the same count and no fraction (docs/EXPERIMENT-A.md: the fraction
+    # decides experiment A's ordering, 1341 px at 0 to 1508 px at 0.5 on the paper task)
     switch_min_points: int = option(
         20,
         doc="switch to ψ_{i+2} when at least this many points of M_{i+1} are visible "
@@ -174,9 +178,9 @@ class IBVSSwitchingConfig:
         min=4,
     )
     switch_min_fraction: float = option(
-        0.5,
+        0.0,
         doc="… and at least this fraction of M_{i+1} is visible (those inside C_free of the "
-        "current view)",
+        "current view); 0: the count alone",
         min=0.0,
         max=1.0,
     )
