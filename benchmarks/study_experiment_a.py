@@ -82,6 +82,10 @@ SENSITIVITY: list[tuple[str, str, dict]] = [
      {"ibvs_switching": {"switch_min_fraction": 0.5}}),
     ("… and ≥ 75 %", "ibvs-switching", {"ibvs_switching": {"switch_min_fraction": 0.75}}),
     ("… and all of M_{i+1}", "ibvs-switching", {"ibvs_switching": {"switch_min_fraction": 1.0}}),
+    ("L at the desired points (interaction desired)", "ibvs-switching",
+     {"ibvs_switching": {"interaction": "desired"}}),
+    ("L the mean of current and desired", "ibvs-switching",
+     {"ibvs_switching": {"interaction": "mean"}}),
 ]  # fmt: skip
 
 #: the U-turn of section 3 (x, y in metres, 0.3 m above the plane) and the across-corridor
