@@ -42,7 +42,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from vismem.geometry import interaction_matrix_scaled, normalise_H, theta_u
+from vismem.geometry import _cross, interaction_matrix_scaled, normalise_H, theta_u
 
 
 # --------------------------------------------------------------------------- potential
@@ -136,7 +136,7 @@ def appearance_twist(R: np.ndarray, t_over_d: np.ndarray, n: np.ndarray, gain: f
     n = np.asarray(n, float)
     n_t = np.asarray(R, float) @ n
     ratio = 1.0 + float(n_t @ np.asarray(t_over_d, float))
-    return gain * np.r_[(ratio - 1.0) * n_t, np.cross(n, n_t)]
+    return gain * np.r_[(ratio - 1.0) * n_t, _cross(n, n_t)]  # np.cross's formula, faster
 
 
 # --------------------------------------------------------------------------- 2.5D law

@@ -375,7 +375,8 @@ def _homography_solutions(
         n = _cross(v2, u)
         Hu = H @ u
         # R maps the orthonormal frame (v2, u, n) onto (Hv2, Hu, Hv2 × Hu)
-        R = np.outer(Hv2, v2) + np.outer(Hu, u) + np.outer(_cross(Hv2, Hu), n)
+        # np.outer(a, b) is a[:, None] * b[None, :], without its ~5 µs of dispatch
+        R = Hv2[:, None] * v2 + Hu[:, None] * u + _cross(Hv2, Hu)[:, None] * n
         t = (H - R) @ n
         out.append((R, t, n))
     out += [(R, -t, -n) for R, t, n in out]

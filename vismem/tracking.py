@@ -128,7 +128,8 @@ def homography_jacobians(
     """
     uv = np.asarray(uv, float).reshape(-1, 2)
     G = np.asarray(G, float)
-    p = np.column_stack([uv, np.ones(len(uv))])
+    p = np.ones((len(uv), 3))  # (u, v, 1) rows, as np.column_stack makes them
+    p[:, :2] = uv
     q = p @ G.T
     w = q[:, 2]
     ws = np.where(np.abs(w) < 1e-12, 1e-12, w)
@@ -140,7 +141,13 @@ def homography_jacobians(
 
 def local_scale(J: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Per-point (scale = sqrt|det J|, anisotropy = σ_min / σ_max) of the Jacobians (n, 2, 2)."""
-    a, b, c, d = J[:, 0, 0], J[:, 0, 1], J[:, 1, 0], J[:, 1, 1]
+    return scale_anisotropy(J[:, 0, 0], J[:, 0, 1], J[:, 1, 0], J[:, 1, 1])
+
+
+def scale_anisotropy(
+    a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`local_scale` of the Jacobians [[a, b], [c, d]] given entry by entry (n,) each."""
     det = a * d - b * c
     fro2 = a * a + b * b + c * c + d * d
     disc = np.sqrt(np.maximum(fro2 * fro2 - 4 * det * det, 0.0))
@@ -190,15 +197,19 @@ def _sample(image: np.ndarray, coords: np.ndarray, P: int) -> np.ndarray:
 
 
 def warp_templates(
-    path_image: np.ndarray, uv_in_path: np.ndarray, J: np.ndarray, P: int
+    path_image: np.ndarray,
+    uv_in_path: np.ndarray,
+    J: np.ndarray,
+    P: int,
+    Ji: np.ndarray | None = None,
 ) -> np.ndarray:
     """Patches (n, P, P) of the path image around ``uv_in_path``, as seen in the current view.
 
     ``J`` (n, 2, 2) is the Jacobian of the map path image → current image at
     each point (local affine approximation of the homography): template pixel
-    q shows path pixel ``uv_i + J⁻¹ (q - centre)``.
+    q shows path pixel ``uv_i + J⁻¹ (q - centre)``. ``Ji``: ``J⁻¹`` if the caller has it.
     """
-    Ji = np.linalg.inv(J)
+    Ji = np.linalg.inv(J) if Ji is None else Ji
     g = _grid(P)
     uv = np.asarray(uv_in_path, float)
     sx = uv[:, 0:1] + Ji[:, 0, 0:1] * g[None, :, 0] + Ji[:, 0, 1:2] * g[None, :, 1]
@@ -343,7 +354,8 @@ def refine_entering_points(
     idx = idx[inside]
     if len(idx) == 0:
         return out, ok, score
-    tiles = warp_templates(path_image, uv_in_path[idx], J[idx], S)
+    # numpy inverts a stack matrix by matrix: Ji[inside] is inv(J[idx]) bit for bit
+    tiles = warp_templates(path_image, uv_in_path[idx], J[idx], S, Ji[inside])
     tmpl = np.ascontiguousarray(tiles[:, q:-q, q:-q])
     textured = tmpl.astype(np.float32).std(axis=(1, 2)) >= cfg.min_texture
     p0 = uv_pred[idx].copy()

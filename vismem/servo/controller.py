@@ -85,6 +85,7 @@ from vismem.tracking import (
     homography_jacobians,
     local_scale,
     refine_entering_points,
+    scale_anisotropy,
 )
 
 H_NONE, H_DIRECT, H_COMPOSED = 0, 1, 2
@@ -467,6 +468,9 @@ class PotentialController:
                 G = Ks[a] @ H @ np.linalg.inv(Ks[b])
                 self.G_path[a, b] = G / G[2, 2]
         self.K_path = Ks
+        # K⁻¹ of the camera and of each path image, for pixel_to_normalised's m = K⁻¹ p
+        self._K_inv = np.linalg.inv(self.K)
+        self._K_path_inv = [np.linalg.inv(K) for K in Ks]
         self.tracker = KLTTracker(cfg.tracker)
         self.history: list[StepOutput] = []
         #: index t of the camera image ψt being processed (steps done so far)
@@ -539,6 +543,17 @@ class PotentialController:
         self.pos[:, ~keep] = -1
         self.img_g = [g[keep[g]] for g in self.img_g]
         self.rows_kept = [np.sort(self.pos[i, g]) for i, g in enumerate(self.img_g)]
+        # the kept points of every path image as (u, v, 1) rows, image after image
+        self._kept_off = np.cumsum([0] + [len(r) for r in self.rows_kept])
+        self._kept_p = np.ones((int(self._kept_off[-1]), 3))
+        #: index among the kept points of ψ_i of each row of ψ_i's points (-1: not kept)
+        self.kept_at = []
+        for i, rows in enumerate(self.rows_kept):
+            o = self._kept_off[i]
+            self._kept_p[o : o + len(rows), :2] = self.path.images[i].points_uv[rows]
+            at = np.full(len(self.path.images[i].points_uv), -1, np.int64)
+            at[rows] = np.arange(len(rows))
+            self.kept_at.append(at)
 
     def _path_normals(self) -> list[np.ndarray]:
         """The plane normal in each path image's frame, from the path's homographies.
@@ -573,17 +588,49 @@ class PotentialController:
         return self.path.images[i].points_uv[self.pos[i, g]]
 
     def _transfer(self, i: int) -> tuple[np.ndarray, np.ndarray]:
-        """All points of ψ_i in the current image by t_G_i and the visibility rule, (n_i, 2),
-        (n_i,): computed once per step and image."""
+        """The kept points of ψ_i (``rows_kept[i]``; ``kept_at[i]`` maps a row of ψ_i to its
+        index here) in the current image by t_G_i and the visibility rule, (k_i, 2), (k_i,):
+        computed once per step and image.
+
+        The first request of a step computes every image that has a t_G_i, in one batch
+        (:func:`appearance_ok`'s arithmetic, point for point: the same values as image by
+        image, without the per-call overhead of a dozen small arrays per image).
+        """
         c = self._app[i]
         if c is None:
-            pts = self.path.images[i].points_uv
-            rows = self.rows_kept[i]
-            uv = np.full((len(pts), 2), np.nan)
-            ok = np.zeros(len(pts), bool)
-            uv[rows], ok[rows], _ = appearance_ok(self.G[i], pts[rows], self.cfg)
-            c = self._app[i] = (uv, ok)
+            self._transfer_all()
+            c = self._app[i]
         return c
+
+    def _transfer_all(self) -> None:
+        """Fill :attr:`_app` for every path image with a t_G_i that has none yet."""
+        todo = [j for j in range(self.N + 1) if self._app[j] is None and self.G[j] is not None]
+        off = self._kept_off
+        n = np.array([off[j + 1] - off[j] for j in todo], np.int64)
+        q = np.empty((int(n.sum()), 3))
+        k = 0
+        for j, nj in zip(todo, n, strict=True):
+            # homography_jacobians' q = p @ G.T on image j's (u, v, 1) rows
+            q[k : k + nj] = self._kept_p[off[j] : off[j + 1]] @ np.asarray(self.G[j], float).T
+            k += nj
+        Gs = np.repeat(np.array([self.G[j] for j in todo], float).reshape(-1, 9), n, axis=0)
+        w = q[:, 2]
+        ws = np.where(np.abs(w) < 1e-12, 1e-12, w)
+        out = q[:, :2] / ws[:, None]
+        # the entries of homography_jacobians' J = (G[:2, :2] - out G[2, :2]) / w
+        u, v = out[:, 0], out[:, 1]
+        a = (Gs[:, 0] - u * Gs[:, 6]) / ws
+        b = (Gs[:, 1] - u * Gs[:, 7]) / ws
+        c = (Gs[:, 3] - v * Gs[:, 6]) / ws
+        d = (Gs[:, 4] - v * Gs[:, 7]) / ws
+        s, an = scale_anisotropy(a, b, c, d)
+        cfg = self.cfg
+        ok = (w > 0) & (s >= cfg.min_local_scale) & (s <= cfg.max_local_scale)
+        ok &= an >= cfg.min_anisotropy
+        k = 0
+        for j, nj in zip(todo, n, strict=True):
+            self._app[j] = (out[k : k + nj], ok[k : k + nj])
+            k += nj
 
     def _init(self, image: np.ndarray) -> None:
         h, w = image.shape[:2]
@@ -723,12 +770,14 @@ class PotentialController:
         """Per tracked point and path image: visible (member and scale rule), (n, N+1)."""
         n = len(self.trk_g)
         vis = np.zeros((n, self.N + 1), bool)
+        rows_all = self.pos[:, self.trk_g]
         for i in range(self.N + 1):
-            rows = self.pos[i, self.trk_g]
-            m = rows >= 0
-            if not m.any() or self.G[i] is None:
+            if self.G[i] is None:
                 continue
-            vis[np.flatnonzero(m), i] = self._transfer(i)[1][rows[m]]
+            rows = rows_all[i]
+            m = rows >= 0
+            if m.any():
+                vis[m, i] = self._transfer(i)[1][self.kept_at[i][rows[m]]]
         return vis
 
     def _anchor(self, image: np.ndarray) -> None:
@@ -820,7 +869,7 @@ class PotentialController:
                 continue
             g = g[free]
             uv_all, ok_all = self._transfer(i)
-            rows = self.pos[i, g]
+            rows = self.kept_at[i][self.pos[i, g]]
             uv, ok = uv_all[rows], ok_all[rows]
             assigned[g] = True  # the preferred image decides, even if the point is not visible
             ok &= self._in_C_free(uv)
@@ -905,8 +954,9 @@ class PotentialController:
         rows = self.pos[i, self.trk_g]
         m = np.flatnonzero(rows >= 0)
         m = m[np.linspace(0, len(m) - 1, min(len(m), 16)).round().astype(np.int64)] if len(m) else m
-        xy_b = pixel_to_normalised(self.K_path[i], self.path.images[i].points_uv[rows[m]])
-        xy_a = pixel_to_normalised(self.K, self.trk_uv[m])
+        # pixel_to_normalised with the inverses computed once
+        xy_b = apply_homography(self._K_path_inv[i], self.path.images[i].points_uv[rows[m]])
+        xy_a = apply_homography(self._K_inv, self.trk_uv[m])
         dec = decompose_homography(H, xy_b if len(xy_b) else None, self.normals[i], xy_a)
         if np.linalg.norm(dec.t_over_d) < self.cfg.fixed_normal_below:
             R, t = decompose_with_normal(H, self.normal_ref[i])
@@ -1026,7 +1076,7 @@ class PotentialController:
             bad = self._refit(N)
             if bad is not None:
                 vis = vis[~bad]
-        counts = np.array([int(np.sum(vis[:, i] & self.in_M[i, self.trk_g])) for i in range(N)])
+        counts = np.count_nonzero(vis[:, :N] & self.in_M[:, self.trk_g].T, axis=0)
         t4 = time.perf_counter()
         tm = {"track": (t1 - t0 + t3 - t2) * 1e3, "homographies": (t2 - t1 + t4 - t3) * 1e3}
         return Perception(False, vis, counts, tm)
@@ -1147,7 +1197,7 @@ class PotentialController:
             tilt = float(np.degrees(np.arccos(np.clip(abs(n_t[2]), 0.0, 1.0))))
             if len(att_uv):
                 V, grad = visibility_potential(att_uv, self.C_free, cfg.k, cfg.t)
-                xy = pixel_to_normalised(self.K, att_uv)
+                xy = apply_homography(self._K_inv, att_uv)  # pixel_to_normalised
                 rho = rho_ratios(dec, xy)
                 ok = np.isfinite(rho) & (rho > 0)
                 if ok.any():

@@ -79,7 +79,10 @@ class Renderer:
 
     def mip_level(self, w_T_c: np.ndarray) -> float:
         """The (fractional) pyramid level the pyramid mode uses for this pose."""
-        M = self.tex_G_img(w_T_c)
+        return self._mip_level(self.tex_G_img(w_T_c))
+
+    def _mip_level(self, M: np.ndarray) -> float:
+        """:meth:`mip_level` from the inverse map ``M`` = :meth:`tex_G_img` of the pose."""
         cx, cy = self.cfg.principal_point
         rho = _local_scale(M, cx, cy)
         return min(max(math.log2(rho), 0.0), len(self.levels) - 1.0)
@@ -126,7 +129,7 @@ class Renderer:
             if mode == "none":
                 img = self._warp(0, M0, self.size)
             else:
-                ell = self.mip_level(w_T_c)
+                ell = self._mip_level(M0)  # M0 is tex_G_img(w_T_c): computed once
                 L0 = int(math.floor(ell))
                 f = ell - L0
                 img = self._warp(L0, M0, self.size)
