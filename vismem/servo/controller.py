@@ -52,6 +52,7 @@ from __future__ import annotations
 
 import dataclasses
 import time
+from functools import lru_cache
 from dataclasses import dataclass, field
 
 import cv2
@@ -373,6 +374,14 @@ class FinalStep:
     lost: bool = False
 
 
+@lru_cache(maxsize=512)
+def _spread(n: int, k: int) -> np.ndarray:
+    """k indices spread evenly over range(n), first and last included (read-only, cached)."""
+    idx = np.linspace(0, n - 1, k).round().astype(np.int64)
+    idx.setflags(write=False)
+    return idx
+
+
 def _polygon_overlap(poly: np.ndarray, w: int, h: int) -> float:
     """Area fraction of the convex quadrilateral ``poly`` (4, 2) inside the image rectangle."""
     rect = np.array([[-0.5, -0.5], [w - 0.5, -0.5], [w - 0.5, h - 0.5], [-0.5, h - 0.5]])
@@ -681,7 +690,7 @@ class PotentialController:
         n = len(dst)
         sub = np.arange(n)
         if not all_points and n > cfg.max_fit_points:
-            sub = np.linspace(0, n - 1, cfg.max_fit_points).round().astype(np.int64)
+            sub = _spread(n, cfg.max_fit_points)
         G, _ = cv2.findHomography(src[sub], dst[sub], 0)
         if G is not None and np.all(np.isfinite(G)) and abs(G[2, 2]) > 1e-12:
             G = G / G[2, 2]
@@ -953,7 +962,7 @@ class PotentialController:
         H = euclidean_from_pixel(self.G[i], self.K, self.K_path[i])
         rows = self.pos[i, self.trk_g]
         m = np.flatnonzero(rows >= 0)
-        m = m[np.linspace(0, len(m) - 1, min(len(m), 16)).round().astype(np.int64)] if len(m) else m
+        m = m[_spread(len(m), min(len(m), 16))] if len(m) else m
         # pixel_to_normalised with the inverses computed once
         xy_b = apply_homography(self._K_path_inv[i], self.path.images[i].points_uv[rows[m]])
         xy_a = apply_homography(self._K_inv, self.trk_uv[m])

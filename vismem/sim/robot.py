@@ -263,6 +263,8 @@ class UR5Robot:
         self.w_T_base[:3, 3] = cfg.base_xyz
         self.base_T_w = pose_inv(self.w_T_base)
         self._bullet = _BulletArm(self.urdf, self.w_T_base, self.joint_names, cfg)
+        #: (q, w_T_c) of the last _check's forward kinematics, or None
+        self._checked_pose: tuple[np.ndarray, np.ndarray] | None = None
         self.q = self.nominal_q()
         self._fk()
         self._bullet.set_q(self.q)
@@ -324,7 +326,11 @@ class UR5Robot:
             self._bullet.set_q(self.q)
             return RobotStatus(False, bad, smin, scale)
         self.q = q_new
-        self._fk()
+        checked = self._checked_pose
+        if checked is not None and checked[0] is q_new:
+            self.w_T_c = checked[1]  # the forward kinematics _check just did at q_new
+        else:
+            self._fk()
         return RobotStatus(True, "; ".join(notes), smin, scale)
 
     def set_joints(self, q: np.ndarray) -> RobotStatus:
@@ -350,13 +356,16 @@ class UR5Robot:
     def _check(self, q: np.ndarray) -> str:
         """Empty if ``q`` is admissible, else the reason. Leaves pybullet's arm at ``q``
         (if within limits): the caller puts it back at ``self.q`` when ``q`` is refused."""
+        self._checked_pose = None
         out = np.flatnonzero((q < self.lower) | (q > self.upper))
         if out.size:
             return f"joint limit: {self.joint_names[out[0]]}"
         if not self.cfg.check_collisions:
             return ""
         # the camera is not a pybullet body: keep its centre above the table too
-        if self.camera_pose(q)[2, 3] <= self.cfg.table_z_m + self.cfg.collision_margin_m:
+        w_T_c = self.camera_pose(q)
+        self._checked_pose = (q, w_T_c)
+        if w_T_c[2, 3] <= self.cfg.table_z_m + self.cfg.collision_margin_m:
             return "below table: camera"
         self._bullet.set_q(q)
         return self._bullet.collision()
