@@ -52,8 +52,8 @@ from __future__ import annotations
 
 import dataclasses
 import time
-from functools import lru_cache
 from dataclasses import dataclass, field
+from functools import lru_cache
 
 import cv2
 import numpy as np
@@ -499,7 +499,8 @@ class PotentialController:
         #: the view was lost at the previous step (blind, or no set with N_M visible points)
         self._searching = False
         self._lost_steps = 0  # steps without the view in a row, blind or not
-        self._app = [None] * (N + 1)
+        #: this step's transfers of every path image's kept points (see _transfer_all)
+        self._app: tuple[np.ndarray, np.ndarray] | None = None
         self.n_inliers = np.zeros(N + 1, np.int64)
         self.H_src = np.zeros(N + 1, np.int8)
         self.normals = [np.asarray(cfg.normal_hint, float) / np.linalg.norm(cfg.normal_hint)] * (
@@ -555,14 +556,15 @@ class PotentialController:
         # the kept points of every path image as (u, v, 1) rows, image after image
         self._kept_off = np.cumsum([0] + [len(r) for r in self.rows_kept])
         self._kept_p = np.ones((int(self._kept_off[-1]), 3))
-        #: index among the kept points of ψ_i of each row of ψ_i's points (-1: not kept)
-        self.kept_at = []
+        #: row of global point g of ψ_i among all images' kept points, or -1
+        self._kept_row = np.full((self.N + 1, self.U), -1, np.int64)
         for i, rows in enumerate(self.rows_kept):
             o = self._kept_off[i]
             self._kept_p[o : o + len(rows), :2] = self.path.images[i].points_uv[rows]
             at = np.full(len(self.path.images[i].points_uv), -1, np.int64)
-            at[rows] = np.arange(len(rows))
-            self.kept_at.append(at)
+            at[rows] = np.arange(o, o + len(rows))
+            g = self.img_g[i]
+            self._kept_row[i, g] = at[self.pos[i, g]]
 
     def _path_normals(self) -> list[np.ndarray]:
         """The plane normal in each path image's frame, from the path's homographies.
@@ -596,24 +598,18 @@ class PotentialController:
     def _path_uv(self, i: int, g: np.ndarray) -> np.ndarray:
         return self.path.images[i].points_uv[self.pos[i, g]]
 
-    def _transfer(self, i: int) -> tuple[np.ndarray, np.ndarray]:
-        """The kept points of ψ_i (``rows_kept[i]``; ``kept_at[i]`` maps a row of ψ_i to its
-        index here) in the current image by t_G_i and the visibility rule, (k_i, 2), (k_i,):
-        computed once per step and image.
-
-        The first request of a step computes every image that has a t_G_i, in one batch
-        (:func:`appearance_ok`'s arithmetic, point for point: the same values as image by
-        image, without the per-call overhead of a dozen small arrays per image).
+    def _transfer(self) -> tuple[np.ndarray, np.ndarray]:
+        """The kept points of every ψ_i in the current image by t_G_i and the visibility rule
+        (:func:`appearance_ok`), (k, 2) and (k,), rows as :attr:`_kept_row`; NaN and False
+        for images without a t_G_i. Computed once per step, in one batch: the same values
+        as image by image, without a dozen small arrays per image.
         """
-        c = self._app[i]
-        if c is None:
-            self._transfer_all()
-            c = self._app[i]
-        return c
+        if self._app is None:
+            self._app = self._transfer_all()
+        return self._app
 
-    def _transfer_all(self) -> None:
-        """Fill :attr:`_app` for every path image with a t_G_i that has none yet."""
-        todo = [j for j in range(self.N + 1) if self._app[j] is None and self.G[j] is not None]
+    def _transfer_all(self) -> tuple[np.ndarray, np.ndarray]:
+        todo = [j for j in range(self.N + 1) if self.G[j] is not None]
         off = self._kept_off
         n = np.array([off[j + 1] - off[j] for j in todo], np.int64)
         q = np.empty((int(n.sum()), 3))
@@ -636,10 +632,14 @@ class PotentialController:
         cfg = self.cfg
         ok = (w > 0) & (s >= cfg.min_local_scale) & (s <= cfg.max_local_scale)
         ok &= an >= cfg.min_anisotropy
+        uv_all = np.full((int(off[-1]), 2), np.nan)
+        ok_all = np.zeros(int(off[-1]), bool)
         k = 0
         for j, nj in zip(todo, n, strict=True):
-            self._app[j] = (out[k : k + nj], ok[k : k + nj])
+            uv_all[off[j] : off[j + 1]] = out[k : k + nj]
+            ok_all[off[j] : off[j + 1]] = ok[k : k + nj]
             k += nj
+        return uv_all, ok_all
 
     def _init(self, image: np.ndarray) -> None:
         h, w = image.shape[:2]
@@ -742,7 +742,7 @@ class PotentialController:
         hi = min(N, self.i_star + cfg.direct_window[1])
         wanted = set(range(lo, hi + 1)) | {N}
         self.G = [None] * (N + 1)
-        self._app = [None] * (N + 1)
+        self._app = None
         self.H_src = np.zeros(N + 1, np.int8)
         self.n_inliers = np.zeros(N + 1, np.int64)
         outlier = np.zeros(len(self.trk_g), bool)
@@ -777,17 +777,8 @@ class PotentialController:
     # ------------------------------------------------------------------ step 3
     def _visibility(self) -> tuple[np.ndarray, np.ndarray]:
         """Per tracked point and path image: visible (member and scale rule), (n, N+1)."""
-        n = len(self.trk_g)
-        vis = np.zeros((n, self.N + 1), bool)
-        rows_all = self.pos[:, self.trk_g]
-        for i in range(self.N + 1):
-            if self.G[i] is None:
-                continue
-            rows = rows_all[i]
-            m = rows >= 0
-            if m.any():
-                vis[m, i] = self._transfer(i)[1][self.kept_at[i][rows[m]]]
-        return vis
+        rows = self._kept_row[:, self.trk_g].T  # (n, N+1); images without t_G_i: ok False
+        return (rows >= 0) & self._transfer()[1][rows]
 
     def _anchor(self, image: np.ndarray) -> None:
         cfg = self.cfg
@@ -868,29 +859,26 @@ class PotentialController:
                 abs(i - self.i_star - 1),
             ),
         )
-        assigned = np.zeros(self.U, bool)
-        cand_g, cand_uv, cand_src = [], [], []
-        for i in order:
-            g = self.img_g[i]
-            free = ~self.tracked_flag[g] & ~assigned[g] & (self.cooldown[g] <= self.k)
-            free &= self.latest[g] >= self.i_star
-            if not free.any():
-                continue
-            g = g[free]
-            uv_all, ok_all = self._transfer(i)
-            rows = self.kept_at[i][self.pos[i, g]]
-            uv, ok = uv_all[rows], ok_all[rows]
-            assigned[g] = True  # the preferred image decides, even if the point is not visible
-            ok &= self._in_C_free(uv)
-            if ok.any():
-                cand_g.append(g[ok])
-                cand_uv.append(uv[ok])
-                cand_src.append(np.full(int(ok.sum()), i))
-        if not cand_g:
+        if not order:
             return
-        g = np.concatenate(cand_g)
-        uv = np.concatenate(cand_uv)
-        src = np.concatenate(cand_src)
+        # the points of the images in that order; a free point (untracked, not cooling down,
+        # not only of passed images) is taken from the first image holding it: the preferred
+        # image decides, even if the point is not visible there
+        g = np.concatenate([self.img_g[i] for i in order])
+        src = np.repeat(np.array(order, np.int64), [len(self.img_g[i]) for i in order])
+        free = ~self.tracked_flag[g] & (self.cooldown[g] <= self.k)
+        free &= self.latest[g] >= self.i_star
+        at = np.flatnonzero(free)
+        _, first = np.unique(g[at], return_index=True)
+        at = at[np.sort(first)]
+        g, src = g[at], src[at]
+        uv_all, ok_all = self._transfer()
+        rows = self._kept_row[src, g]
+        uv, ok = uv_all[rows], ok_all[rows]
+        ok &= self._in_C_free(uv)
+        if not ok.any():
+            return
+        g, uv, src = g[ok], uv[ok], src[ok]
         # the furthest points along the path first
         pick = np.argsort(-self.latest[g], kind="stable")[:room]
         g, uv, src = g[pick], uv[pick], src[pick]
@@ -917,7 +905,7 @@ class PotentialController:
             return
         current = self.G, self._app, self.H_src, self.n_inliers
         G, H_src, n_inliers = self._last_good
-        self.G, self._app = list(G), [None] * (self.N + 1)
+        self.G, self._app = list(G), None
         self.H_src, self.n_inliers = H_src.copy(), n_inliers.copy()
         self._enter(image, blind=True)
         self.G, self._app, self.H_src, self.n_inliers = current
