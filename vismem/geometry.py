@@ -500,9 +500,11 @@ def interaction_matrix(xy: np.ndarray, Z: np.ndarray | float) -> np.ndarray:
     x, y = xy[:, 0], xy[:, 1]
     iZ = 1.0 / np.broadcast_to(np.asarray(Z, float), x.shape)
     L = np.empty((len(xy), 2, 6))
-    zero = np.zeros_like(x)
-    L[:, 0] = np.stack([-iZ, zero, x * iZ, x * y, -(1.0 + x * x), y], axis=1)
-    L[:, 1] = np.stack([zero, -iZ, y * iZ, 1.0 + y * y, -x * y, -x], axis=1)
+    # row x: (-1/Z, 0, x/Z, xy, -(1 + x²), y); row y: (0, -1/Z, y/Z, 1 + y², -xy, -x)
+    L[:, 0, 0], L[:, 0, 1], L[:, 0, 2] = -iZ, 0.0, x * iZ
+    L[:, 0, 3], L[:, 0, 4], L[:, 0, 5] = x * y, -(1.0 + x * x), y
+    L[:, 1, 0], L[:, 1, 1], L[:, 1, 2] = 0.0, -iZ, y * iZ
+    L[:, 1, 3], L[:, 1, 4], L[:, 1, 5] = 1.0 + y * y, -x * y, -x
     return L.reshape(-1, 6)
 
 
