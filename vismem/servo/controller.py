@@ -609,6 +609,7 @@ class PotentialController:
         return self._app
 
     def _transfer_all(self) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`_transfer`'s arrays, computed."""
         todo = [j for j in range(self.N + 1) if self.G[j] is not None]
         off = self._kept_off
         n = np.array([off[j + 1] - off[j] for j in todo], np.int64)
@@ -775,7 +776,7 @@ class PotentialController:
             self._keep_tracked(~outlier)
 
     # ------------------------------------------------------------------ step 3
-    def _visibility(self) -> tuple[np.ndarray, np.ndarray]:
+    def _visibility(self) -> np.ndarray:
         """Per tracked point and path image: visible (member and scale rule), (n, N+1)."""
         rows = self._kept_row[:, self.trk_g].T  # (n, N+1); images without t_G_i: ok False
         return (rows >= 0) & self._transfer()[1][rows]
