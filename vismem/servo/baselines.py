@@ -88,6 +88,7 @@ from vismem.servo.controller import (
     PotentialConfig,
     PotentialController,
     StepOutput,
+    plane_tilt_deg,
 )
 
 Interaction = Literal["current", "desired", "mean"]
@@ -368,9 +369,7 @@ class _IBVSAlongPath(PotentialController):
     def _tilt(self, j: int) -> float:
         if self.G[j] is None:
             return math.nan
-        dec = self.decompose(j)
-        n_t = dec.R @ dec.n
-        return float(np.degrees(np.arccos(np.clip(abs(n_t[2]), 0.0, 1.0))))
+        return plane_tilt_deg(self.decompose(j))
 
     # -------------------------------------------------------------- step 7 (shared)
     def _enter_final(self) -> None:

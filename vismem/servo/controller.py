@@ -404,10 +404,21 @@ def appearance_ok(
     max_local_scale] and an anisotropy σ_min/σ_max ≥ min_anisotropy.
     """
     out, J, w = homography_jacobians(t_G_i, uv_i)
-    s, a = local_scale(J)
-    ok = (w > 0) & (s >= cfg.min_local_scale) & (s <= cfg.max_local_scale)
-    ok &= a >= cfg.min_anisotropy
-    return out, ok, w
+    return out, _appearance_rule(w, *local_scale(J), cfg), w
+
+
+def _appearance_rule(
+    w: np.ndarray, scale: np.ndarray, aniso: np.ndarray, cfg: PotentialConfig
+) -> np.ndarray:
+    """:func:`appearance_ok`'s test on the depth sign, local scale and anisotropy (n,) each."""
+    ok = (w > 0) & (scale >= cfg.min_local_scale) & (scale <= cfg.max_local_scale)
+    return ok & (aniso >= cfg.min_anisotropy)
+
+
+def plane_tilt_deg(dec) -> float:
+    """Tilt (°) of the optical axis from the plane normal of a decomposition of t_H_i."""
+    n_t = dec.R @ dec.n
+    return float(np.degrees(np.arccos(np.clip(abs(n_t[2]), 0.0, 1.0))))
 
 
 class PotentialController:
@@ -629,10 +640,7 @@ class PotentialController:
         b = (Gs[:, 1] - u * Gs[:, 7]) / ws
         c = (Gs[:, 3] - v * Gs[:, 6]) / ws
         d = (Gs[:, 4] - v * Gs[:, 7]) / ws
-        s, an = scale_anisotropy(a, b, c, d)
-        cfg = self.cfg
-        ok = (w > 0) & (s >= cfg.min_local_scale) & (s <= cfg.max_local_scale)
-        ok &= an >= cfg.min_anisotropy
+        ok = _appearance_rule(w, *scale_anisotropy(a, b, c, d), self.cfg)
         uv_all = np.full((int(off[-1]), 2), np.nan)
         ok_all = np.zeros(int(off[-1]), bool)
         k = 0
@@ -1101,8 +1109,7 @@ class PotentialController:
             return FinalStep(np.zeros(6), np.nan, np.nan, np.nan, nN, lost=True)
         dec = self.decompose(N)
         tu = theta_u(dec.R)
-        n_t = dec.R @ dec.n
-        tilt = float(np.degrees(np.arccos(np.clip(abs(n_t[2]), 0.0, 1.0))))
+        tilt = plane_tilt_deg(dec)
         err = float(np.linalg.norm(np.r_[dec.t_over_d, tu]))
         self._X.append(np.r_[dec.t_over_d, tu])
         self._X = self._X[-cfg.final_hold_steps :]
@@ -1191,8 +1198,7 @@ class PotentialController:
         if self.phase == "potential":
             j = min(i_star + 1, N)
             dec = self.decompose(j)
-            n_t = dec.R @ dec.n
-            tilt = float(np.degrees(np.arccos(np.clip(abs(n_t[2]), 0.0, 1.0))))
+            tilt = plane_tilt_deg(dec)
             if len(att_uv):
                 V, grad = visibility_potential(att_uv, self.C_free, cfg.k, cfg.t)
                 xy = apply_homography(self._K_inv, att_uv)  # pixel_to_normalised
