@@ -263,8 +263,6 @@ class UR5Robot:
         self.w_T_base[:3, 3] = cfg.base_xyz
         self.base_T_w = pose_inv(self.w_T_base)
         self._bullet = _BulletArm(self.urdf, self.w_T_base, self.joint_names, cfg)
-        #: (q, w_T_c) of the last _check's forward kinematics, or None
-        self._checked_pose: tuple[np.ndarray, np.ndarray] | None = None
         self.q = self.nominal_q()
         self._fk()
         self._bullet.set_q(self.q)
@@ -321,16 +319,13 @@ class UR5Robot:
             notes.append(f"near singularity: damped (sigma_min={smin:.3g})")
         if scale < 1.0:
             notes.append(f"joint velocity limit: scaled by {scale:.3g}")
-        bad = self._check(q_new)
+        bad, w_T_c = self._admissible(q_new)
         if bad:
             self._bullet.set_q(self.q)
             return RobotStatus(False, bad, smin, scale)
         self.q = q_new
-        checked = self._checked_pose
-        if checked is not None and checked[0] is q_new:
-            self.w_T_c = checked[1]  # the forward kinematics _check just did at q_new
-        else:
-            self._fk()
+        # the forward kinematics the check just did at q_new, if it did
+        self.w_T_c = w_T_c if w_T_c is not None else self.camera_pose(q_new)
         return RobotStatus(True, "; ".join(notes), smin, scale)
 
     def set_joints(self, q: np.ndarray) -> RobotStatus:
@@ -356,19 +351,21 @@ class UR5Robot:
     def _check(self, q: np.ndarray) -> str:
         """Empty if ``q`` is admissible, else the reason. Leaves pybullet's arm at ``q``
         (if within limits): the caller puts it back at ``self.q`` when ``q`` is refused."""
-        self._checked_pose = None
+        return self._admissible(q)[0]
+
+    def _admissible(self, q: np.ndarray) -> tuple[str, np.ndarray | None]:
+        """:meth:`_check`'s reason, and ``w_T_c`` at ``q`` when the check computed it."""
         out = np.flatnonzero((q < self.lower) | (q > self.upper))
         if out.size:
-            return f"joint limit: {self.joint_names[out[0]]}"
+            return f"joint limit: {self.joint_names[out[0]]}", None
         if not self.cfg.check_collisions:
-            return ""
+            return "", None
         # the camera is not a pybullet body: keep its centre above the table too
         w_T_c = self.camera_pose(q)
-        self._checked_pose = (q, w_T_c)
         if w_T_c[2, 3] <= self.cfg.table_z_m + self.cfg.collision_margin_m:
-            return "below table: camera"
+            return "below table: camera", w_T_c
         self._bullet.set_q(q)
-        return self._bullet.collision()
+        return self._bullet.collision(), w_T_c
 
     def reset(self, w_T_c: np.ndarray) -> RobotStatus:
         """Put the camera at ``w_T_c`` by numerical IK (damped least squares on the SE(3)
