@@ -125,19 +125,10 @@ class Task:
 
 
 def textured_area(F: np.ndarray, photos: list[np.ndarray]) -> float:
-    """Area (m²) of the convex polygon ``F`` covered by photos: the area of the union of
-    ``F ∩ photo``, by inclusion–exclusion (the default scene's photos overlap slightly)."""
-    from vismem.sim.camera import clip_convex, polygon_area
+    """Area (m²) of the convex polygon ``F`` covered by photos (their union)."""
+    from vismem.sim.camera import covered_area
 
-    def rec(poly: np.ndarray, start: int, sign: float) -> float:
-        total = 0.0
-        for j in range(start, len(photos)):
-            c = clip_convex(poly, photos[j])
-            if len(c) >= 3 and (a := polygon_area(c)) > 0.0:
-                total += sign * a + rec(c, j + 1, -sign)
-        return total
-
-    return float(rec(np.asarray(F, float), 0, 1.0))
+    return covered_area(F, photos)
 
 
 def shared_textured_area(Fa: np.ndarray, Fb: np.ndarray, photos: list[np.ndarray]) -> float:

@@ -28,7 +28,13 @@ from vismem.config import load_config
 from vismem.features import FeatureConfig, extract, read_features
 from vismem.matching import match_pair
 from vismem.retrieval import IndexConfig, VoteIndex
-from vismem.sim.camera import clip_convex, look_down_pose, plane_footprint, polygon_area
+from vismem.sim.camera import (
+    clip_convex,
+    covered_area,
+    look_down_pose,
+    plane_footprint,
+    polygon_area,
+)
 from vismem.sim.photos import load_photo
 from vismem.sim.render import Renderer
 from vismem.sim.scene import PhotoPlacement, Scene, SceneConfig
@@ -81,23 +87,16 @@ def paper_base(tmp: Path) -> Path:
     return ws
 
 
-def _photo_area(scene: Scene, P: np.ndarray) -> float:
-    tot = 0.0
-    for Q in scene.photo_polygons():
-        J = clip_convex(P, Q)
-        tot += polygon_area(J) if len(J) >= 3 else 0.0
-    return tot
-
-
 def overlap_truth(base, scene: Scene):
     """(i, j) → photographed area seen by both views / smaller footprint."""
     n = len(base.names)
     F = [plane_footprint(base.K[m], base.ground_truth_w_T_c[m], *base.size(m)) for m in base.names]
+    photos = scene.photo_polygons()
     ov = {}
     for i in range(n):
         for j in range(i + 1, n):
             both = clip_convex(F[i], F[j])
-            a = _photo_area(scene, both) if len(both) >= 3 else 0.0
+            a = covered_area(both, photos)
             ov[(i, j)] = a / min(polygon_area(F[i]), polygon_area(F[j]))
     return ov
 
@@ -331,6 +330,7 @@ def bench_recall(feats: dict) -> None:
 def bench_paper_vs_sift(ws_paper: Path, tmp: Path) -> None:
     cfg0 = load_config(PAPER)
     scene = Scene.from_config(cfg0.scene)
+    photos = scene.photo_polygons()
     base = read_base(ws_paper / "base.h5")
     ov = overlap_truth(base, scene)
     renderer = Renderer(scene, cfg0.camera)
@@ -345,7 +345,7 @@ def bench_paper_vs_sift(ws_paper: Path, tmp: Path) -> None:
             tilt_azimuth_deg=rng.uniform(0, 360),
         )
         F = plane_footprint(K, w_T_c, *size)
-        if _photo_area(scene, F) >= 0.25 * polygon_area(F):
+        if covered_area(F, photos) >= 0.25 * polygon_area(F):
             views.append((F, renderer.render(w_T_c)))
     out("## The paper's descriptor (Harris + local jet) against SIFT and ORB")
     out()
@@ -383,7 +383,7 @@ def bench_paper_vs_sift(ws_paper: Path, tmp: Path) -> None:
             name = res[0][0]
             Fb = plane_footprint(base.K[name], base.ground_truth_w_T_c[name], *base.size(name))
             both = clip_convex(F, Fb)
-            hits += len(both) >= 3 and _photo_area(scene, both) > 0.01 * polygon_area(F)
+            hits += len(both) >= 3 and covered_area(both, photos) > 0.01 * polygon_area(F)
         dim = index.votes.descriptors.shape[1] * (8 if kind == "orb" else 1)
         out(
             f"| {kind} | {dim}{' bits' if kind == 'orb' else ''} | {tb:.1f} | {len(edges)} | "

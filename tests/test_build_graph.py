@@ -22,7 +22,13 @@ from vismem.base import read_base
 from vismem.cli.main import app
 from vismem.config import Config, load_config
 from vismem.features import read_features
-from vismem.sim.camera import clip_convex, plane_footprint, plane_homography, polygon_area
+from vismem.sim.camera import (
+    clip_convex,
+    covered_area,
+    plane_footprint,
+    plane_homography,
+    polygon_area,
+)
 from vismem.sim.photos import load_photo
 from vismem.sim.scene import Scene
 from vismem.stages import build_graph, capture_base
@@ -40,10 +46,7 @@ def textured_overlap(base, scene: Scene, a: str, b: str) -> float:
     both = clip_convex(Fa, Fb)
     if len(both) < 3:
         return 0.0
-    tex = 0.0
-    for P in scene.photo_polygons():
-        J = clip_convex(both, P)
-        tex += polygon_area(J) if len(J) >= 3 else 0.0
+    tex = covered_area(both, scene.photo_polygons())
     return tex / min(polygon_area(Fa), polygon_area(Fb))
 
 

@@ -16,7 +16,13 @@ from vismem.cli.main import app
 from vismem.config import load_config
 from vismem.features import read_features
 from vismem.retrieval import VoteIndex
-from vismem.sim.camera import clip_convex, look_down_pose, plane_footprint, polygon_area
+from vismem.sim.camera import (
+    clip_convex,
+    covered_area,
+    look_down_pose,
+    plane_footprint,
+    polygon_area,
+)
 from vismem.sim.render import Renderer
 from vismem.sim.scene import Scene
 from vismem.stages import build_graph, capture_base
@@ -41,20 +47,13 @@ def paper_ws(tmp_path_factory):
     return ws
 
 
-def _photo_area(scene: Scene, P: np.ndarray) -> float:
-    total = 0.0
-    for Q in scene.photo_polygons():
-        J = clip_convex(P, Q)
-        total += polygon_area(J) if len(J) >= 3 else 0.0
-    return total
-
-
 def test_top1_of_unseen_views_truly_overlaps(paper_ws):
     """50 seeded random views of the scene (not in the base; any yaw, tilt up to 10°, heights
     0.27–0.36 m, at least a quarter of the view on photos): the top-1 image shares
     photographed area with the query for at least 95 % of them."""
     cfg = load_config(PAPER)
     scene = Scene.from_config(cfg.scene)
+    photos = scene.photo_polygons()
     renderer = Renderer(scene, cfg.camera)
     base = read_base(paper_ws / "base.h5")
     index = index_stage.open_index(paper_ws / "index.h5")
@@ -69,13 +68,13 @@ def test_top1_of_unseen_views_truly_overlaps(paper_ws):
             tilt_azimuth_deg=rng.uniform(0, 360),
         )
         F = plane_footprint(K, w_T_c, *size)
-        if _photo_area(scene, F) < 0.25 * polygon_area(F):
+        if covered_area(F, photos) < 0.25 * polygon_area(F):
             continue
         n += 1
         name, votes = index.query_image(renderer.render(w_T_c), top=1)[0]
         Fb = plane_footprint(base.K[name], base.ground_truth_w_T_c[name], *base.size(name))
         both = clip_convex(F, Fb)
-        hits += len(both) >= 3 and _photo_area(scene, both) > 0.01 * polygon_area(F)
+        hits += len(both) >= 3 and covered_area(both, photos) > 0.01 * polygon_area(F)
     assert hits >= 48, hits
 
 

@@ -194,6 +194,23 @@ def clip_convex(subject: np.ndarray, clip: np.ndarray) -> np.ndarray:
     return np.array(out).reshape(-1, 2)
 
 
+def covered_area(P: np.ndarray, polygons: list[np.ndarray]) -> float:
+    """Area of the convex polygon ``P`` covered by the union of the convex ``polygons``
+    (a scene's photos, say): the areas of ``P ∩ photo`` by inclusion–exclusion, so that
+    photos that overlap are not counted twice."""
+
+    def union(poly: np.ndarray, start: int, sign: float) -> float:
+        total = 0.0
+        for j in range(start, len(polygons)):
+            c = clip_convex(poly, polygons[j])
+            if len(c) >= 3 and (a := polygon_area(c)) > 0.0:
+                total += sign * a + union(c, j + 1, -sign)
+        return total
+
+    P = np.asarray(P, float)
+    return float(union(P, 0, 1.0)) if len(P) >= 3 else 0.0
+
+
 def view_overlap(
     K: np.ndarray,
     w_T_a: np.ndarray,
