@@ -67,6 +67,12 @@ def _closed(poly: np.ndarray) -> np.ndarray:
     return np.vstack([poly, poly[:1]])
 
 
+def _end_marker(ax, xy, stopped: bool, colour, zorder: int) -> None:
+    """Where a run ended: a star, or a cross if it failed there."""
+    ax.plot(*xy, "X" if stopped else "*", color=colour, ms=10, zorder=zorder,
+            markeredgecolor="k", markeredgewidth=0.5)  # fmt: skip
+
+
 def _image_axes(ax, borders: np.ndarray | None, psi0_border: np.ndarray | None) -> None:
     """Draw the path images' borders (grey) and ψ0's frame (black) on an image-plane axis."""
     if borders is not None:
@@ -275,15 +281,7 @@ def pp_trajectories(
         ok = np.flatnonzero(np.isfinite(pp).all(axis=1))
         if len(ok):
             ax.plot(*pp[ok[0]], "o", color=colour, ms=5, zorder=5)
-            ax.plot(
-                *pp[ok[-1]],
-                "X" if method in stopped else "*",
-                color=colour,
-                ms=10,
-                zorder=5,
-                markeredgecolor="k",
-                markeredgewidth=0.5,
-            )
+            _end_marker(ax, pp[ok[-1]], method in stopped, colour, zorder=5)
     ax.legend(fontsize=7, loc="best")
     ax.set_title(title)
     fig.tight_layout()
@@ -431,15 +429,7 @@ def traj3d(
             label += " — failed"
         ax.plot(xyz[:, 0], xyz[:, 1], xyz[:, 2], color=colour, lw=1.6, label=label)
         ax2.plot(xyz[:, 0], xyz[:, 1], color=colour, lw=1.6, label=label, zorder=5)
-        ax2.plot(
-            *xyz[-1, :2],
-            "X" if m in stopped else "*",
-            color=colour,
-            ms=10,
-            zorder=6,
-            markeredgecolor="k",
-            markeredgewidth=0.5,
-        )
+        _end_marker(ax2, xyz[-1, :2], m in stopped, colour, zorder=6)
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
     ax.set_zlabel("z (m)")
