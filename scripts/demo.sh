@@ -13,5 +13,5 @@ $VISMEM plan-path -w "$WS" --config configs/paper.yaml --overwrite
 $VISMEM plan-path -w "$WS" --config configs/paper-rotated.yaml --overwrite
 $VISMEM servo-sim -w "$WS" --config configs/paper.yaml --method all --overwrite
 $VISMEM servo-sim -w "$WS" --config configs/paper-rotated.yaml --method all --overwrite
-report=$($VISMEM report -w "$WS" --task paper)
+report=$($VISMEM report -w "$WS" --task paper --overwrite)
 echo "report: $report"

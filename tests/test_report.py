@@ -278,7 +278,11 @@ def test_small_workspace_via_cli_escapes_text_and_replaces_atomically(small, mon
     ws.report.mkdir()
     (ws.report / report.MARKER).write_text("")
     (ws.report / "stale.txt").write_text("from an older report")
+    # without --overwrite an existing report is refused, and left as it was
     res = CliRunner().invoke(app, ["report", "-w", str(ws.root), "--json", "-q"])
+    assert res.exit_code == 2 and "--overwrite" in res.stderr
+    assert (ws.report / "stale.txt").exists() and not (ws.report / "index.html").exists()
+    res = CliRunner().invoke(app, ["report", "-w", str(ws.root), "--json", "-q", "--overwrite"])
     assert res.exit_code == 0, res.output
     index = ws.report / "index.html"
     assert not (ws.report / "stale.txt").exists()
@@ -303,7 +307,7 @@ def test_small_workspace_via_cli_escapes_text_and_replaces_atomically(small, mon
 
     monkeypatch.setattr(figures, "fig5_points", boom)
     with pytest.raises(RuntimeError):
-        report.run(ws.root, TASK)
+        report.run(ws.root, TASK, overwrite=True)
     assert index.read_text() == before and stale.exists()
     assert not [p for p in ws.root.iterdir() if p.name.startswith(".report")]
 
@@ -355,7 +359,7 @@ def test_cli_bad_input_exit_code_and_help(tmp_path, small):
     assert "vismem plan-path" in " ".join(res.stderr.split()) and "Traceback" not in res.output
     res = runner.invoke(app, ["report", "--help"])
     assert res.exit_code == 0
-    for opt in ("--workspace", "--task", "--out", "--rotated-task", "--json", "--quiet"):
+    for opt in ("--workspace", "--task", "--out", "--rotated-task", "--overwrite", "--json"):
         assert opt in res.output
     precious = tmp_path / "mine"
     precious.mkdir()

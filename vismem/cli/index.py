@@ -10,20 +10,12 @@ from typing import Annotated
 
 import typer
 
-from vismem.cli.common import (
-    ConfigOpt,
-    DebugOpt,
-    JsonOpt,
-    OverwriteOpt,
-    QuietOpt,
-    VerboseOpt,
-    WorkspaceOpt,
-    execute,
-)
+from vismem.cli.common import Common, stage_command
 
 
+@stage_command(takes=("config",), result_key="index")
 def command(
-    workspace: WorkspaceOpt,
+    common: Common,
     images: Annotated[
         list[Path] | None,
         typer.Argument(help="With --query: the query image files.", dir_okay=False),
@@ -38,47 +30,30 @@ def command(
     top: Annotated[
         int, typer.Option("--top", help="With --query: how many ranked images to list.", min=1)
     ] = 5,
-    config: ConfigOpt = None,
-    overwrite: OverwriteOpt = False,
-    json_out: JsonOpt = False,
-    verbose: VerboseOpt = False,
-    quiet: QuietOpt = False,
-    debug: DebugOpt = False,
-) -> None:
-    def work() -> dict:
-        from vismem.errors import BadInput
-        from vismem.stages import index as stage
+) -> dict:
+    from vismem.errors import BadInput
+    from vismem.stages import index as stage
 
-        if query:
-            if not images:
-                raise BadInput("--query needs at least one image file after it.")
-            if config is not None or overwrite:
-                raise BadInput(
-                    "--query reads the index as built (its features and vote settings); "
-                    "--config and --overwrite go with building it."
-                )
-            results = stage.query(workspace, list(images), top=top)
-            if not json_out:
-                for q in results:
-                    ranked = ", ".join(f"{r['image']} ({r['votes']})" for r in q["results"])
-                    typer.echo(f"{q['query']}: {ranked or 'no vote'}")
-                return {"stage": "index"}
-            return {"stage": "index", "queries": results}
-        if images:
+    if query:
+        if not images:
+            raise BadInput("--query needs at least one image file after it.")
+        if common.config is not None or common.overwrite:
             raise BadInput(
-                f"unexpected argument {images[0]}: image files are queries; put --query "
-                "before them."
+                "--query reads the index as built (its features and vote settings); "
+                "--config and --overwrite go with building it."
             )
-        from vismem.config import load_config
+        results = stage.query(common.workspace, list(images), top=top)
+        if not common.json_out:
+            for q in results:
+                ranked = ", ".join(f"{r['image']} ({r['votes']})" for r in q["results"])
+                typer.echo(f"{q['query']}: {ranked or 'no vote'}")
+            return {"stage": "index"}
+        return {"stage": "index", "queries": results}
+    if images:
+        raise BadInput(
+            f"unexpected argument {images[0]}: image files are queries; put --query before them."
+        )
+    from vismem.config import load_config
 
-        out = stage.run(load_config(config), workspace, overwrite=overwrite)
-        return stage.summary(out)
-
-    execute(
-        work,
-        json_out=json_out,
-        verbose=verbose,
-        quiet=quiet,
-        debug=debug,
-        result_key=None if query else "index",
-    )
+    out = stage.run(load_config(common.config), common.workspace, overwrite=common.overwrite)
+    return stage.summary(out)

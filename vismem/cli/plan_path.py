@@ -8,23 +8,12 @@ from typing import Annotated
 
 import typer
 
-from vismem.cli.common import (
-    ConfigOpt,
-    DebugOpt,
-    FovOpt,
-    IntrinsicsOpt,
-    JsonOpt,
-    OverwriteOpt,
-    QuietOpt,
-    VerboseOpt,
-    WorkspaceOpt,
-    execute,
-)
+from vismem.cli.common import Common, stage_command
 
 
+@stage_command(takes=("config", "intrinsics", "fov_deg"), result_key="artefact")
 def command(
-    workspace: WorkspaceOpt,
-    config: ConfigOpt = None,
+    common: Common,
     initial: Annotated[
         Path | None,
         typer.Option(
@@ -49,37 +38,25 @@ def command(
             "(experiment B); repeatable. Overrides plan.rotate_images.",
         ),
     ] = None,
-    intrinsics: IntrinsicsOpt = None,
-    fov_deg: FovOpt = None,
-    overwrite: OverwriteOpt = False,
-    json_out: JsonOpt = False,
-    verbose: VerboseOpt = False,
-    quiet: QuietOpt = False,
-    debug: DebugOpt = False,
-) -> None:
-    def work() -> dict:
-        import dataclasses
+) -> dict:
+    import dataclasses
 
-        from vismem.config import load_config
-        from vismem.stages import plan_path
+    from vismem.config import load_config
+    from vismem.stages import plan_path
 
-        cfg = load_config(config)
-        if rotate_image:
-            plan = dataclasses.replace(cfg.plan, rotate_images=tuple(rotate_image))
-            plan.validate("--rotate-image")
-            cfg = cfg.replace("plan", plan)
-        out = plan_path.run(
-            cfg,
-            workspace,
-            initial=initial,
-            desired=desired,
-            intrinsics=intrinsics,
-            fov_deg=fov_deg,
-            task=task,
-            overwrite=overwrite,
-        )
-        return plan_path.summary(out)
-
-    execute(
-        work, json_out=json_out, verbose=verbose, quiet=quiet, debug=debug, result_key="artefact"
+    cfg = load_config(common.config)
+    if rotate_image:
+        plan = dataclasses.replace(cfg.plan, rotate_images=tuple(rotate_image))
+        plan.validate("--rotate-image")
+        cfg = cfg.replace("plan", plan)
+    out = plan_path.run(
+        cfg,
+        common.workspace,
+        initial=initial,
+        desired=desired,
+        intrinsics=common.intrinsics,
+        fov_deg=common.fov_deg,
+        task=task,
+        overwrite=common.overwrite,
     )
+    return plan_path.summary(out)

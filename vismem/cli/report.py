@@ -8,11 +8,12 @@ from typing import Annotated
 
 import typer
 
-from vismem.cli.common import DebugOpt, JsonOpt, QuietOpt, VerboseOpt, WorkspaceOpt, execute
+from vismem.cli.common import Common, stage_command
 
 
+@stage_command(result_key="report")
 def command(
-    workspace: WorkspaceOpt,
+    common: Common,
     task: Annotated[
         str | None,
         typer.Option(
@@ -37,15 +38,10 @@ def command(
             "path has rotated images and the same image names.",
         ),
     ] = None,
-    json_out: JsonOpt = False,
-    verbose: VerboseOpt = False,
-    quiet: QuietOpt = False,
-    debug: DebugOpt = False,
-) -> None:
-    def work() -> dict:
-        from vismem.stages import report
+) -> dict:
+    from vismem.stages import report
 
-        index = report.run(workspace, task, out, rotated_task=rotated_task)
-        return report.summary(index)
-
-    execute(work, json_out=json_out, verbose=verbose, quiet=quiet, debug=debug, result_key="report")
+    index = report.run(
+        common.workspace, task, out, rotated_task=rotated_task, overwrite=common.overwrite
+    )
+    return report.summary(index)

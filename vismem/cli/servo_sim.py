@@ -7,21 +7,12 @@ from typing import Annotated
 
 import typer
 
-from vismem.cli.common import (
-    ConfigOpt,
-    DebugOpt,
-    JsonOpt,
-    OverwriteOpt,
-    QuietOpt,
-    VerboseOpt,
-    WorkspaceOpt,
-    execute,
-)
+from vismem.cli.common import Common, stage_command
 
 
+@stage_command(takes=("config",))
 def command(
-    workspace: WorkspaceOpt,
-    config: ConfigOpt = None,
+    common: Common,
     task: Annotated[
         str | None, typer.Option("--task", help="Task name (default: the config's task.name).")
     ] = None,
@@ -40,34 +31,26 @@ def command(
         int | None,
         typer.Option("--max-steps", help="Stop after this many control steps.", min=1),
     ] = None,
-    overwrite: OverwriteOpt = False,
-    json_out: JsonOpt = False,
-    verbose: VerboseOpt = False,
-    quiet: QuietOpt = False,
-    debug: DebugOpt = False,
-) -> None:
-    def work() -> dict:
-        from vismem.config import load_config
-        from vismem.errors import BadInput, TaskFailed
-        from vismem.stages import servo_sim
+) -> dict:
+    from vismem.config import load_config
+    from vismem.errors import BadInput, TaskFailed
+    from vismem.stages import servo_sim
 
-        if robot is not None and robot not in ("ur5", "free"):
-            raise BadInput(f"--robot {robot!r}: expected ur5 or free.")
-        cfg = load_config(config)
-        name = task or cfg.task.name
-        outs = servo_sim.run(
-            cfg, workspace, task=name, method=method, robot=robot, max_steps=max_steps,
-            overwrite=overwrite,
-        )  # fmt: skip
-        result = servo_sim.summary(name, outs)
-        failed = [r for r in result["runs"] if r["method"] == "potential" and not r["converged"]]
-        if failed or (method != "all" and not result["runs"][0]["converged"]):
-            run = (failed or result["runs"])[0]
-            raise TaskFailed(
-                f"{run['method']} did not converge on task {name!r}: {run['reason']} "
-                f"(after {run['steps']} steps; the run is in {run['run']}).",
-                result,
-            )
-        return result
-
-    execute(work, json_out=json_out, verbose=verbose, quiet=quiet, debug=debug)
+    if robot is not None and robot not in ("ur5", "free"):
+        raise BadInput(f"--robot {robot!r}: expected ur5 or free.")
+    cfg = load_config(common.config)
+    name = task or cfg.task.name
+    outs = servo_sim.run(
+        cfg, common.workspace, task=name, method=method, robot=robot, max_steps=max_steps,
+        overwrite=common.overwrite,
+    )  # fmt: skip
+    result = servo_sim.summary(name, outs)
+    failed = [r for r in result["runs"] if r["method"] == "potential" and not r["converged"]]
+    if failed or (method != "all" and not result["runs"][0]["converged"]):
+        run = (failed or result["runs"])[0]
+        raise TaskFailed(
+            f"{run['method']} did not converge on task {name!r}: {run['reason']} "
+            f"(after {run['steps']} steps; the run is in {run['run']}).",
+            result,
+        )
+    return result

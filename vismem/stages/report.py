@@ -1301,15 +1301,23 @@ def _write_csv(file: Path, td: TaskData) -> None:
             w.writerow([td.name, m, *(r.summary.get(k, "") for k in METRIC_COLUMNS)])
 
 
-def _check_out(out: Path) -> None:
-    """Refuse to replace something that is not a vismem report."""
+def _check_out(out: Path, overwrite: bool) -> None:
+    """Refuse to replace something that is not a vismem report, or a report without
+    ``overwrite``."""
     if out.exists() and not out.is_dir():
         raise BadInput(f"{out} exists and is not a folder: --out expects a folder for the report.")
-    if out.is_dir() and any(out.iterdir()) and not (out / MARKER).exists():
+    if not out.is_dir() or not any(out.iterdir()):
+        return
+    if not (out / MARKER).exists():
         raise BadInput(
             f"{out} is a non-empty folder that is not a vismem report (it has no {MARKER} "
             "file); the report replaces its whole output folder, so give an empty or new "
             "folder with --out."
+        )
+    if not overwrite:
+        raise BadInput(
+            f"{out} already holds a report. Pass --overwrite to replace it (the old report "
+            "stays untouched until the new one is complete)."
         )
 
 
@@ -1334,11 +1342,14 @@ def run(
     out: Path | None = None,
     *,
     rotated_task: str | None = None,
+    overwrite: bool = False,
 ) -> Path:
-    """Build the report of ``task`` (see the module docstring); return its ``index.html``."""
+    """Build the report of ``task`` (see the module docstring); return its ``index.html``.
+
+    An existing report in ``out`` is replaced only with ``overwrite``."""
     ws = Workspace(workspace)
     out = Path(out) if out is not None else ws.report
-    _check_out(out)
+    _check_out(out, overwrite)
     task = resolve_task(ws, task)
     t0 = time.perf_counter()
     td = load_task(ws, task)
