@@ -14,6 +14,8 @@ from typer.testing import CliRunner
 
 from vismem.artefacts import write_artefact
 from vismem.errors import ArtefactError
+from vismem.report import loading, metrics, publish
+from vismem.report.figures import build_beyond, figure
 from vismem.run_io import read_run, write_run
 from vismem.stages import report
 
@@ -109,12 +111,12 @@ def test_every_figure_and_link_exists_and_the_html_is_well_formed(built):
     ws, index = built
     assert index == ws.report / "index.html"
     folder = index.parent
-    for name in report.FIGURES.values():
+    for name in figure.FIGURES.values():
         assert (folder / name).stat().st_size > 1000, name
     page = parse(index)
     assert not page.errors and not page.stack, (page.errors, page.stack)
     srcs = [v for t, v in page.links if t == "img"]
-    assert {Path(s).name for s in srcs} >= set(report.FIGURES.values())
+    assert {Path(s).name for s in srcs} >= set(figure.FIGURES.values())
     for _, link in page.links:
         assert "://" not in link and not link.startswith("//"), f"external link {link}"
         if link.startswith("#"):
@@ -132,13 +134,13 @@ def test_every_figure_and_link_exists_and_the_html_is_well_formed(built):
 def test_metrics_table_equals_the_run_artefacts(built):
     ws, index = built
     page = parse(index)
-    runs = {m: read_run(ws.run(TASK, m)) for m in report.METHODS}
+    runs = {m: read_run(ws.run(TASK, m)) for m in loading.METHODS}
     cells = [c for c in page.cells if c["table"] == "metrics"]
-    assert {c["method"] for c in cells} == set(report.METHODS)
+    assert {c["method"] for c in cells} == set(loading.METHODS)
     checked = 0
     for c in cells:
         value = runs[c["method"]].summary[c["key"]]
-        assert c["text"] == report.fmt(value)
+        assert c["text"] == metrics.fmt(value)
         if isinstance(value, bool):
             assert c["value"] == ("true" if value else "false")
         elif isinstance(value, int | float):
@@ -147,7 +149,7 @@ def test_metrics_table_equals_the_run_artefacts(built):
     assert checked >= 3 * 8
     # the ratios are baseline / proposed of those very numbers
     ratio_cells = [c for c in page.cells if c["table"] == "metrics-ratios"]
-    assert len(ratio_cells) == 2 * len(report.RATIO_COLUMNS)
+    assert len(ratio_cells) == 2 * len(metrics.RATIO_COLUMNS)
     p = runs["potential"].summary
     for c in ratio_cells:
         b = runs[c["method"]].summary[c["key"]]
@@ -193,19 +195,19 @@ def test_trajectory_distance_known_answers():
     s = np.linspace(0, 1, 50)
     a = np.c_[s, np.zeros_like(s), np.zeros_like(s)]
     b = a + [0.0, 0.01, 0.0]
-    assert report.trajectory_distance(a, b) == pytest.approx(0.01)
+    assert metrics.trajectory_distance(a, b) == pytest.approx(0.01)
     # sampled differently, the same line is at distance 0
     c = np.c_[np.linspace(0, 1, 7), np.zeros(7), np.zeros(7)]
-    assert report.trajectory_distance(a, c) == pytest.approx(0.0, abs=1e-12)
+    assert metrics.trajectory_distance(a, c) == pytest.approx(0.0, abs=1e-12)
     # a point beyond the end of a segment is measured to the end point
-    d = report._point_to_polyline(np.array([[2.0, 0.0, 0.0]]), a)
+    d = metrics._point_to_polyline(np.array([[2.0, 0.0, 0.0]]), a)
     assert d[0] == pytest.approx(1.0)
 
 
 def test_rotation_over_time_from_ground_truth(built):
     ws, _ = built
     run = read_run(ws.run(ROTATED_TASK, "ibvs-sequential"))
-    t, rot = report.rotation_over_time(run)
+    t, rot = metrics.rotation_over_time(run)
     assert len(t) == len(rot) == len(run.w_T_c)
     assert np.all(np.diff(rot) >= 0)
     assert rot[-1] == pytest.approx(run.summary["rotation_deg"], rel=1e-6)
@@ -214,43 +216,43 @@ def test_rotation_over_time_from_ground_truth(built):
 def test_servo_params_from_attrs_config_or_defaults(built):
     ws, _ = built
     run = read_run(ws.run(TASK, "potential"))
-    k, t, C, src = report.servo_params(run, (640, 480))
+    k, t, C, src = loading.servo_params(run, (640, 480))
     assert (k, t) == (0.05, 0.5) and C == (40.0, 599.0, 40.0, 439.0) and "config" in src
     run.extra["C_free"] = [10, 600, 20, 400]
     run.extra["config_yaml"] = "servo: {k: 0.1}\n"
-    k, t, C, src = report.servo_params(run, (640, 480))
-    assert k == 0.1 and t == report.DEFAULT_T and C == (10.0, 600.0, 20.0, 400.0)
+    k, t, C, src = loading.servo_params(run, (640, 480))
+    assert k == 0.1 and t == loading.DEFAULT_T and C == (10.0, 600.0, 20.0, 400.0)
     assert "defaults: t = 0.5" in src
     run.extra.pop("C_free")
     run.extra["config_yaml"] = ""
-    k, t, C, src = report.servo_params(run, (320, 240))
-    assert (k, t) == (report.DEFAULT_K, report.DEFAULT_T)
+    k, t, C, src = loading.servo_params(run, (320, 240))
+    assert (k, t) == (loading.DEFAULT_K, loading.DEFAULT_T)
     assert C == (40.0, 279.0, 40.0, 199.0) and src.startswith("defaults")
 
 
 def test_fmt():
-    assert report.fmt(True) == "yes" and report.fmt(False) == "no"
-    assert report.fmt(12) == "12" and report.fmt(1234.56) == "1235"
-    assert report.fmt(0.84169) == "0.8417" and report.fmt(float("nan")) == "—"
-    assert report.fmt(None) == "—"
+    assert metrics.fmt(True) == "yes" and metrics.fmt(False) == "no"
+    assert metrics.fmt(12) == "12" and metrics.fmt(1234.56) == "1235"
+    assert metrics.fmt(0.84169) == "0.8417" and metrics.fmt(float("nan")) == "—"
+    assert metrics.fmt(None) == "—"
 
 
 # ------------------------------------------------------------------ task discovery
 def test_partner_rules(tmp_path, built):
     ws, _ = built
-    assert report.find_partner(ws, TASK) == (TASK, ROTATED_TASK)
-    assert report.find_partner(ws, ROTATED_TASK) == (TASK, ROTATED_TASK)
-    assert report.resolve_task(ws, None) == TASK  # the unrotated one
+    assert loading.find_partner(ws, TASK) == (TASK, ROTATED_TASK)
+    assert loading.find_partner(ws, ROTATED_TASK) == (TASK, ROTATED_TASK)
+    assert loading.resolve_task(ws, None) == TASK  # the unrotated one
     with pytest.raises(ArtefactError, match="--rotated-task nope"):
-        report.find_partner(ws, TASK, "nope")
+        loading.find_partner(ws, TASK, "nope")
     # another name: found by its rotations and its identical image names
     ws2 = type(ws)(tmp_path / "ws2")
     (ws2.root / "paths").mkdir(parents=True)
     shutil.copy(ws.path(TASK), ws2.path("exp"))
     shutil.copy(ws.path(ROTATED_TASK), ws2.path("exp-b"))
-    assert report.find_partner(ws2, "exp") == ("exp", "exp-b")
-    assert report.find_partner(ws2, "exp-b") == ("exp", "exp-b")
-    assert report.resolve_task(ws2, None) == "exp"
+    assert loading.find_partner(ws2, "exp") == ("exp", "exp-b")
+    assert loading.find_partner(ws2, "exp-b") == ("exp", "exp-b")
+    assert loading.resolve_task(ws2, None) == "exp"
 
 
 # ------------------------------------------------------------------ errors and atomicity
@@ -276,7 +278,7 @@ def test_small_workspace_via_cli_escapes_text_and_replaces_atomically(small, mon
         write_run(f, run)
     # an older report (marked as such) is replaced as a whole
     ws.report.mkdir()
-    (ws.report / report.MARKER).write_text("")
+    (ws.report / publish.MARKER).write_text("")
     (ws.report / "stale.txt").write_text("from an older report")
     # without --overwrite an existing report is refused, and left as it was
     res = CliRunner().invoke(app, ["report", "-w", str(ws.root), "--json", "-q"])
@@ -300,12 +302,12 @@ def test_small_workspace_via_cli_escapes_text_and_replaces_atomically(small, mon
     stale = index.parent / "stale.txt"
     stale.write_text("from an older report")
     before = index.read_text()
-    from vismem import figures
+    from vismem.report.figures import paper
 
     def boom(*a, **k):
         raise RuntimeError("interrupted")
 
-    monkeypatch.setattr(figures, "fig5_points", boom)
+    monkeypatch.setattr(paper, "fig5_points", boom)
     with pytest.raises(RuntimeError):
         report.run(ws.root, TASK, overwrite=True)
     assert index.read_text() == before and stale.exists()
@@ -314,17 +316,17 @@ def test_small_workspace_via_cli_escapes_text_and_replaces_atomically(small, mon
 
 # ------------------------------------------------------------------ figures alone
 def test_animation_fallback_writes_png_frames(tmp_path):
-    from vismem import figures
+    from vismem.report.figures.animation import animation
 
     frames = [np.full((48, 64), 100 + 40 * i, np.uint8) for i in range(3)]
     pts = [np.array([[10.0, 10.0], [30.0, 20.0]])] * 3
-    files = figures.animation(
+    files = animation(
         tmp_path / "a.gif", frames, tracked_uv=pts, predicted_uv=pts, C_free=(5, 58, 5, 42),
         size=(64, 48), titles=["0", "1", "2"], backend="png",
     )  # fmt: skip
     assert [p.name for p in files] == ["frame_000.png", "frame_001.png", "frame_002.png"]
     assert all(p.stat().st_size > 0 for p in files)
-    gif = figures.animation(
+    gif = animation(
         tmp_path / "b.gif", frames, tracked_uv=pts, predicted_uv=pts, C_free=(5, 58, 5, 42),
         size=(64, 48), titles=["0", "1", "2"],
     )  # fmt: skip
@@ -340,11 +342,11 @@ def test_gif_has_at_most_the_frame_budget(built):
     ws, index = built
     run = read_run(ws.run(TASK, "potential"))
     with Image.open(index.parent / "anim_potential.gif") as im:
-        assert im.n_frames == min(len(run.anim_steps), report.MAX_ANIM_FRAMES)
+        assert im.n_frames == min(len(run.anim_steps), build_beyond.MAX_ANIM_FRAMES)
 
 
 def test_image_labels():
-    from vismem.figures import image_label
+    from vismem.report.figures.style import image_label
 
     assert [image_label(i) for i in (0, 1, 25, 26, 27)] == ["a", "b", "z", "aa", "ab"]
 
