@@ -74,7 +74,40 @@ def test_neighbouring_base_views_are_related_by_the_true_homography(tmp_path):
     assert np.median(diff) < 3.0
 
 
-@pytest.mark.parametrize("bad", [{"mode": "list"}, {"x_range_m": [0.2, -0.2]}])
+def test_route_base_is_rendered_from_the_robots_camera_and_records_the_robot(tmp_path):
+    cfg = Config(
+        {
+            **SMALL,
+            "base": {
+                "mode": "route",
+                "route_waypoints_m": [[-0.2, 0.1], [-0.2, -0.1], [0.1, -0.1]],
+            },
+            "robot": {"unicycle": {"camera_tilt_deg": 10.0, "camera_height_m": 0.25}},
+        }
+    )
+    base = read_base(run_simulated(cfg, tmp_path))
+    # start; 0.2 m every 0.04 m (4 views, then the arrival at the corner); a 90° turn in
+    # 15° steps (6); 0.3 m every 0.04 m (7); the end
+    assert len(base.names) == 1 + 4 + 1 + 6 + 7 + 1
+    for name in base.names:
+        T = base.ground_truth_w_T_c[name]
+        assert abs(T[2, 3] - 0.25) < 1e-12
+        assert abs(np.degrees(np.arccos(-T[2, 2])) - 10.0) < 1e-9
+    with h5py.File(tmp_path / "base.h5") as f:
+        stored = config_from_yaml(f.attrs["config_yaml"])
+    assert stored.robot.unicycle.camera_height_m == 0.25
+
+
+@pytest.mark.parametrize(
+    "bad",
+    [
+        {"mode": "list"},
+        {"x_range_m": [0.2, -0.2]},
+        {"mode": "route"},
+        {"mode": "route", "route_waypoints_m": [[0, 0], [0, 0]]},
+        {"mode": "spiral"},
+    ],
+)
 def test_invalid_base_views(bad):
     from vismem.errors import ConfigError
 

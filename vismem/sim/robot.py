@@ -1,4 +1,5 @@
-"""Robots that carry the simulated camera: an ideal free-flying camera and a UR5 arm.
+"""Robots that carry the simulated camera: an ideal free-flying camera and a UR5 arm
+(the differential-drive base is :mod:`vismem.sim.unicycle`).
 
 Both share one interface: ``.w_T_c`` (the camera pose in the world, 4×4),
 ``reset(w_T_c) -> RobotStatus`` and ``step(v_c, dt) -> RobotStatus`` where
@@ -43,6 +44,7 @@ from vismem.errors import BadInput
 from vismem.geometry import pose_inv, twist_exp
 from vismem.log import logger
 from vismem.options import option
+from vismem.sim.unicycle import UnicycleConfig, UnicycleRobot
 
 _UR5_REL = Path("example-robot-data/robots/ur_description/urdf/ur5_robot.urdf")
 #: IK acceptance: the pose error left after convergence
@@ -67,8 +69,10 @@ class RobotStatus:
 class RobotConfig:
     """The robot carrying the camera."""
 
-    kind: Literal["ur5", "free"] = option(
-        "ur5", doc="ur5: UR5 arm (Pinocchio + pybullet); free: ideal free-flying camera"
+    kind: Literal["ur5", "free", "unicycle"] = option(
+        "ur5",
+        doc="ur5: UR5 arm (Pinocchio + pybullet); free: ideal free-flying camera; unicycle: "
+        "differential-drive base on the floor (robot.unicycle, docs/mobile.md)",
     )
     base_xyz: tuple[float, float, float] = option(
         (0.0, -0.40, 0.0), doc="position of the arm's base_link in the world", unit="m"
@@ -112,6 +116,10 @@ class RobotConfig:
         0.0, doc="height of the table plane no link (but the base) may go below", unit="m"
     )
     urdf: str = option("", doc="path to the UR5 URDF; empty: example-robot-data's ur5_robot.urdf")
+    unicycle: UnicycleConfig = option(
+        default_factory=UnicycleConfig,
+        doc="the differential-drive base and its camera mount (kind: unicycle)",
+    )
 
 
 def _rpy(rpy_deg) -> np.ndarray:
@@ -578,9 +586,11 @@ def _quat_xyzw(R: np.ndarray) -> list[float]:
     return [x, y, z, w]
 
 
-def make_robot(cfg: RobotConfig | None = None) -> FreeCamera | UR5Robot:
+def make_robot(cfg: RobotConfig | None = None) -> FreeCamera | UR5Robot | UnicycleRobot:
     """The robot of ``cfg.kind``."""
     cfg = cfg or RobotConfig()
     if cfg.kind == "free":
         return FreeCamera()
+    if cfg.kind == "unicycle":
+        return UnicycleRobot(cfg.unicycle)
     return UR5Robot(cfg)

@@ -29,9 +29,14 @@ from vismem.workspace import Workspace
 
 @dataclass(frozen=True)
 class BaseViewsConfig:
-    """Where the simulated base's images are taken: a jittered grid, or a list of views."""
+    """Where the simulated base's images are taken: a jittered grid, a list of views, or a
+    route driven by the unicycle (its camera mount: ``robot.unicycle``)."""
 
-    mode: str = option("grid", doc="'grid' (generated from the ranges below) or 'list' (views)")
+    mode: str = option(
+        "grid",
+        doc="'grid' (generated from the ranges below), 'list' (views) or 'route' (views along "
+        "a route driven by the unicycle robot, taught as mobile robots are)",
+    )
     x_range_m: tuple[float, float] = option((-0.26, 0.26), doc="grid extent along x", unit="m")
     y_range_m: tuple[float, float] = option((-0.16, 0.16), doc="grid extent along y", unit="m")
     spacing_m: float = option(0.08, doc="grid step", unit="m", min=0.005)
@@ -48,23 +53,62 @@ class BaseViewsConfig:
     )
     seed: int = option(0, doc="seed of the jitter and of the sensor noise")
     views: tuple[ViewSpec, ...] = option((), doc="explicit views (mode 'list')")
+    route_waypoints_m: tuple[tuple[float, float], ...] = option(
+        (),
+        doc="mode 'route': the floor points (x, y) the robot's axle centre drives through, in "
+        "straight lines, turning in place at each",
+        unit="m",
+    )
+    route_step_m: float = option(
+        0.04, doc="mode 'route': a view every this much axle travel", unit="m", min=1e-3
+    )
+    route_turn_step_deg: float = option(
+        15.0,
+        doc="mode 'route': a view every this much turn in place at a waypoint",
+        unit="deg",
+        min=0.5,
+        max=180.0,
+    )
 
     def validate(self, where: str) -> None:
         from vismem.errors import ConfigError
 
-        if self.mode not in ("grid", "list"):
-            raise ConfigError(f"{where}.mode: expected 'grid' or 'list', got {self.mode!r}.")
+        if self.mode not in ("grid", "list", "route"):
+            raise ConfigError(
+                f"{where}.mode: expected 'grid', 'list' or 'route', got {self.mode!r}."
+            )
         if self.mode == "list" and not self.views:
             raise ConfigError(f"{where}.views: mode 'list' needs at least one view.")
+        if self.mode == "route":
+            P = np.asarray(self.route_waypoints_m, float).reshape(-1, 2)
+            if len(P) < 2:
+                raise ConfigError(
+                    f"{where}.route_waypoints_m: mode 'route' needs at least two waypoints "
+                    "[[x, y], ...] (metres)."
+                )
+            if np.any(np.hypot(*np.diff(P, axis=0).T) < 1e-6):
+                raise ConfigError(
+                    f"{where}.route_waypoints_m: two consecutive waypoints coincide; the "
+                    "heading between them is undefined."
+                )
         for axis, (lo, hi) in (("x", self.x_range_m), ("y", self.y_range_m)):
             if hi < lo:
                 raise ConfigError(f"{where}.{axis}_range_m: expected [min, max], got [{lo}, {hi}].")
 
 
-def base_views(cfg: BaseViewsConfig) -> list[tuple[str, np.ndarray]]:
-    """(name, w_T_c) of every base view, deterministic for a given config and seed."""
+def base_views(cfg: BaseViewsConfig, mount=None) -> list[tuple[str, np.ndarray]]:
+    """(name, w_T_c) of every base view, deterministic for a given config and seed.
+
+    ``mount`` (a :class:`~vismem.sim.unicycle.UnicycleConfig`, default its defaults) is the
+    camera mount of the robot that drives a route (mode 'route')."""
     if cfg.mode == "list":
         return [(v.name or f"v{i:03d}", v.w_T_c()) for i, v in enumerate(cfg.views)]
+    if cfg.mode == "route":
+        from vismem.sim.unicycle import UnicycleConfig, UnicycleRobot, route_poses
+
+        robot = UnicycleRobot(mount or UnicycleConfig())
+        poses = route_poses(cfg.route_waypoints_m, cfg.route_step_m, cfg.route_turn_step_deg)
+        return [(f"route{i:03d}", robot.camera_pose(p)) for i, p in enumerate(poses)]
     from vismem.sim.camera import look_down_pose
 
     rng = np.random.default_rng(cfg.seed)
@@ -116,11 +160,13 @@ def run_simulated(config: Config, workspace: Path, *, overwrite: bool = False) -
     """Render the simulated base of ``config`` into ``workspace/base.h5``."""
     out = Workspace(workspace).base
     check_writable(out, overwrite)
-    base = render_views(config, base_views(config.base), config.base.seed)
+    base = render_views(config, base_views(config.base, config.robot.unicycle), config.base.seed)
+    # a route's views depend on the robot that drove it
+    sections = ["scene", "camera", "base"] + (["robot"] if config.base.mode == "route" else [])
     with write_artefact(
         out,
         "vismem.base",
-        config_yaml=config.to_yaml(["scene", "camera", "base"]),
+        config_yaml=config.to_yaml(sections),
         overwrite=overwrite,
     ) as f:
         write_base(f, base)
