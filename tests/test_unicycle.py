@@ -13,6 +13,7 @@ from vismem.geometry import decompose_homography, homography_from_pose, pose_inv
 from vismem.posture import (
     PostureConfig,
     PostureConvergence,
+    PostureLaw,
     floor_normal,
     planar_error,
     posture_law,
@@ -237,25 +238,36 @@ def test_planar_error_from_the_homography_is_the_true_relative_pose():
             np.testing.assert_allclose(err, truth, atol=1e-9)
 
 
-def _servo_posture(cfg_robot, cfg_law, start, goal, noise=0.0, rng=None, max_steps=3000):
-    """The posture law on the pose decomposed from t_H_N (plus optional noise on H)."""
+def _servo_posture(
+    cfg_robot, cfg_law, start, goal, noise=0.0, rng=None, max_steps=3000, smart=True
+):
+    """The posture law on the pose decomposed from t_H_N (plus optional noise on H);
+    ``smart=False``: Aicardi's law alone (no turn-first, forward only)."""
     robot = UnicycleRobot(cfg_robot)
     robot.set_pose(*start)
     w_T_cd = robot.camera_pose(goal)
     conv = PostureConvergence(cfg_law)
+    law = PostureLaw(cfg_law, tuple(robot.b_T_c[:2, 3]))
     dt = 0.04
     us = []
+    camera_excursion = 0.0
+    steps = max_steps
     for k in range(max_steps):
+        camera_excursion = max(
+            camera_excursion, float(np.linalg.norm(robot.w_T_c[:2, 3] - w_T_cd[:2, 3]))
+        )
         H, n_N = _t_H_N(robot, robot.w_T_c, w_T_cd)
         if noise:
             H = H + rng.normal(0.0, noise, (3, 3))
         R, t_over_d = decompose_with_normal(H, floor_normal(robot.b_T_c))
         err = planar_error(R, t_over_d, cfg_robot.camera_height_m, robot.b_T_c)
         if conv.update(err):
-            return robot, k, us
-        robot.step(posture_law(err, cfg_law), dt)
+            steps = k
+            break
+        robot.step(law.command(err) if smart else posture_law(err, cfg_law), dt)
         us.append(robot.u.copy())
-    return robot, max_steps, us
+    _servo_posture.camera_excursion = camera_excursion
+    return robot, steps, us
 
 
 @pytest.mark.parametrize("cfg", MOUNTS[:2])
@@ -315,3 +327,33 @@ def test_the_25d_law_through_J_r_cannot_reach_a_pose_beside_the_robot():
     robot2, steps, _ = _servo_posture(cfg, PostureConfig(), start, goal)
     e = planar_pose_of(pose_inv(planar_pose(*goal)) @ robot2.w_T_b)
     assert steps < 3000 and math.hypot(e[0], e[1]) < 0.003
+
+
+@pytest.mark.parametrize("smart", [True, False])
+def test_posture_law_from_random_starts_also_without_the_two_choices(smart):
+    """Aicardi's law alone (forward only, no turning round below the desired camera)
+    converges as well: PostureLaw's choices change the manoeuvre, not the convergence."""
+    rng = np.random.default_rng(8)
+    cfg, law = MOUNTS[0], PostureConfig()
+    for _ in range(8):
+        goal = np.r_[rng.uniform(-0.3, 0.3, 2), rng.uniform(-math.pi, math.pi)]
+        start = np.r_[goal[:2] + rng.uniform(-0.2, 0.2, 2), rng.uniform(-3, 3)]
+        robot, steps, _ = _servo_posture(cfg, law, start, goal, smart=smart)
+        e = planar_pose_of(pose_inv(planar_pose(*goal)) @ robot.w_T_b)
+        assert steps < 3000 and math.hypot(e[0], e[1]) <= law.tol_m * 1.01
+
+
+def test_turning_first_keeps_the_camera_near_the_desired_view():
+    """The case measured in the mobile batch: the camera over the desired view but the robot
+    facing the other way (the potential does not steer the heading). Driving the axle below
+    the desired camera, turning there and backing up keeps the camera within about twice its
+    offset from the desired camera; Aicardi's law alone loops round and takes it further."""
+    cfg = UnicycleConfig(camera_forward_m=0.08)
+    goal = np.array([0.0, 0.0, 0.0])
+    a = cfg.camera_forward_m
+    start = np.array([2 * a, 0.01, math.pi - 0.1])  # camera ~1 cm from the goal's, reversed
+    _, steps, _ = _servo_posture(cfg, PostureConfig(), start, goal)
+    smart = _servo_posture.camera_excursion
+    assert steps < 3000 and smart <= 2 * a + 0.01
+    _servo_posture(cfg, PostureConfig(), start, goal, smart=False)
+    assert _servo_posture.camera_excursion > 1.5 * smart

@@ -59,6 +59,29 @@ class PostureConfig:
         unit="m",
         min=0.0,
     )
+    turn_first_deg: float = option(
+        60.0,
+        doc="if the heading error exceeds this when the law starts, the robot first drives its "
+        "axle below the desired camera and turns there (PostureLaw); 180: never",
+        unit="deg",
+        min=0.0,
+        max=180.0,
+    )
+    pivot_tol_m: float = option(
+        0.01,
+        doc="turning round: the axle centre is at the pivot (below the desired camera) within "
+        "this",
+        unit="m",
+        min=1e-4,
+    )
+    direction_hysteresis_deg: float = option(
+        20.0,
+        doc="drive backwards when the goal lies behind (|α| > 90°); switch direction only when "
+        "|α| exceeds 90° plus this",
+        unit="deg",
+        min=0.0,
+        max=90.0,
+    )
     tol_m: float = option(
         0.002,
         doc="converged when the estimated distance of the base to its desired pose is below "
@@ -105,8 +128,8 @@ def polar_coordinates(x: float, y: float, phi: float) -> tuple[float, float, flo
 
 
 def posture_law(pose_err: np.ndarray, cfg: PostureConfig) -> np.ndarray:
-    """u = (v, ω) of Aicardi et al.'s law for the base at ``pose_err`` = (x, y, φ) in the
-    goal frame."""
+    """u = (v, ω) of Aicardi et al.'s law, driving forward, for the base at ``pose_err`` =
+    (x, y, φ) in the goal frame."""
     x, y, phi = (float(a) for a in pose_err)
     e, alpha, theta = polar_coordinates(x, y, phi)
     gam, k, h = cfg.gain_distance, cfg.gain_alpha, cfg.gain_theta
@@ -118,6 +141,96 @@ def posture_law(pose_err: np.ndarray, cfg: PostureConfig) -> np.ndarray:
     v = gam * e * math.cos(alpha)
     w = k * alpha + gam * math.cos(alpha) * sinc * (alpha + h * theta)
     return np.array([v, w])
+
+
+def lyapunov(pose_err: np.ndarray, cfg: PostureConfig) -> float:
+    """Aicardi's V = ½e² + ½(α² + hθ²) (e in metres) of a pose, driving forward."""
+    x, y, phi = (float(a) for a in pose_err)
+    e, alpha, theta = polar_coordinates(x, y, phi)
+    if e <= cfg.position_deadband_m:
+        return 0.5 * math.remainder(phi, 2 * math.pi) ** 2
+    return 0.5 * e * e + 0.5 * (alpha * alpha + cfg.gain_theta * theta * theta)
+
+
+def _reversed(pose_err: np.ndarray) -> np.ndarray:
+    """The same pose for the robot driving backwards: base and goal both turned by π, so
+    the position in the goal frame changes sign and the relative heading does not."""
+    return np.array([-pose_err[0], -pose_err[1], pose_err[2]], float)
+
+
+class PostureLaw:
+    """Aicardi et al.'s law, and how a floor robot whose camera is ahead of its axle turns
+    round without losing the desired view (measured: docs/mobile.md).
+
+    The potential does not steer the heading, so the robot may reach ψN's neighbourhood
+    facing away from the desired heading. The polar law then loops round the goal and the
+    camera, ``pivot`` ahead of the axle, sweeps the desired view out of the image. So, if
+    the heading error exceeds ``turn_first_deg`` when the law starts:
+
+    1. *to the pivot*: the axle centre drives (forwards or backwards, whichever faces it)
+       to the floor point below the *desired camera*, ``pivot`` in the goal frame;
+    2. *turn*: it turns on the spot there to within ``2°`` of the desired heading: the
+       camera circles the desired camera's position at the radius of its offset;
+    3. *polar law*: Aicardi's law finishes (the goal now lies just behind: it backs up).
+
+    The polar law drives forwards when the goal lies ahead (|α| ≤ 90°) and backwards
+    otherwise (the law of the reversed robot, :func:`_reversed`), switching only when |α|
+    exceeds 90° + ``direction_hysteresis_deg``. Each stage decreases its own measure
+    (:meth:`progress_value`, what the stall detector reads), and the stages come in order.
+    """
+
+    def __init__(self, cfg: PostureConfig, pivot: tuple[float, float] = (0.0, 0.0)):
+        self.cfg = cfg
+        self.pivot = np.asarray(pivot, float)
+        #: "pivot", "turn" or "polar"; None before the first command
+        self.stage: str | None = None
+        self.backwards = False
+
+    def _to_pivot(self, pose_err: np.ndarray) -> tuple[float, float]:
+        """(distance, bearing) of the pivot from the axle, the bearing from the heading."""
+        d = self.pivot - np.asarray(pose_err[:2], float)
+        bearing = math.remainder(math.atan2(d[1], d[0]) - float(pose_err[2]), 2 * math.pi)
+        return float(math.hypot(*d)), bearing
+
+    def command(self, pose_err: np.ndarray) -> np.ndarray:
+        cfg = self.cfg
+        phi = math.remainder(float(pose_err[2]), 2 * math.pi)
+        if self.stage is None:
+            self.stage = "pivot" if abs(phi) > math.radians(cfg.turn_first_deg) else "polar"
+        if self.stage == "pivot":
+            dist, bearing = self._to_pivot(pose_err)
+            if dist > cfg.pivot_tol_m:
+                facing = bearing if abs(bearing) <= math.pi / 2 else math.remainder(
+                    bearing - math.pi, 2 * math.pi
+                )
+                return np.array(
+                    [cfg.gain_distance * dist * math.cos(bearing), cfg.gain_alpha * facing]
+                )
+            self.stage = "turn"
+        if self.stage == "turn":
+            if abs(phi) > math.radians(2.0):
+                return np.array([0.0, -cfg.gain_alpha * phi])
+            self.stage = "polar"
+        e, alpha, _ = polar_coordinates(*(float(a) for a in pose_err))
+        if e > cfg.position_deadband_m:
+            a_now = abs(math.remainder(alpha + (math.pi if self.backwards else 0.0), 2 * math.pi))
+            if a_now > math.pi / 2 + math.radians(cfg.direction_hysteresis_deg):
+                self.backwards = not self.backwards
+        if self.backwards:
+            v, w = posture_law(_reversed(pose_err), cfg)
+            return np.array([-v, w])
+        return posture_law(pose_err, cfg)
+
+    def progress_value(self, pose_err: np.ndarray) -> float:
+        """What the current stage decreases, scaled so that every value of a stage lies
+        below every value of the stage before (a stage change is progress) while the
+        relative fall within a stage is that stage's own: 1e6 × the distance to the pivot
+        (m, ≥ ``pivot_tol_m``), then 1e3 × |φ| (rad, ≥ 2°), then Aicardi's V (< 13)."""
+        if self.stage == "pivot":
+            return 1e6 * self._to_pivot(pose_err)[0]
+        if self.stage == "turn":
+            return 1e3 * abs(math.remainder(float(pose_err[2]), 2 * math.pi))
+        return lyapunov(_reversed(pose_err) if self.backwards else pose_err, self.cfg)
 
 
 class PostureConvergence:
