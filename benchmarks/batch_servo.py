@@ -233,6 +233,21 @@ def draw_task(
 _STATE: dict = {}
 
 
+def task_world(cfg) -> tuple[list[np.ndarray], object]:
+    """What drawing a task needs: the scene's photo polygons and a UR5 reachability check
+    ``reachable(w_T_c) -> (ok, reason)``."""
+    from vismem.sim.robot import make_robot
+    from vismem.sim.scene import Scene
+
+    ur5 = make_robot(dataclasses.replace(cfg.robot, kind="ur5"))
+
+    def reachable(w_T_c):
+        st = ur5.reset(w_T_c)
+        return st.ok, st.reason
+
+    return Scene.from_config(cfg.scene).photo_polygons(), reachable
+
+
 def _setup(ws: Path, batches: dict, robust_robot: str, robot: str) -> None:
     """Per-process state: the config, the scene's photos, a UR5 for the reachability check.
 
@@ -241,23 +256,15 @@ def _setup(ws: Path, batches: dict, robust_robot: str, robot: str) -> None:
     import cv2
 
     from vismem.config import load_config
-    from vismem.sim.robot import make_robot
-    from vismem.sim.scene import Scene
 
     # the loop sets its own thread count; planning must not depend on the process either
     cv2.setNumThreads(1)
     cfg = load_config(CONFIG)
-    scene = Scene.from_config(cfg.scene)
-    ur5 = make_robot(dataclasses.replace(cfg.robot, kind="ur5"))
-
-    def reachable(w_T_c):
-        st = ur5.reset(w_T_c)
-        return st.ok, st.reason
-
+    photos, reachable = task_world(cfg)
     _STATE.update(
         cfg=cfg,
         ws=ws,
-        photos=scene.photo_polygons(),
+        photos=photos,
         reachable=reachable,
         batches=batches,
         robust_robot=robust_robot,
@@ -362,21 +369,24 @@ def _run_wrong_K(cfg, ws: Path, task: str, factor: float) -> dict:
     return _describe(res.summary, steps, np.asarray(res.rows["w_T_c"]), gt, path.N)
 
 
-def process_seed(item: tuple[str, int]) -> dict:
-    """Draw, plan and servo the task of ``item`` = (batch, seed); a dict whose ``status`` is
-    accepted or redrawn (with ``why``)."""
+def plan_task(
+    cfg, ws: Path, seed: int, rules: DrawRules, photos, reachable
+) -> tuple[dict, object | None]:
+    """Draw the task of ``seed`` and plan its path in ``ws`` (``paths/batch<seed>.h5``).
+
+    Returns (description, task config): the description has ``seed``, ``status`` (accepted,
+    or redrawn with ``why``), ``task``, ``n_images``, ``matches`` and ``plan_s``; the task
+    config (``cfg`` with the drawn views as its task) is None when the task is redrawn.
+    """
     from vismem.errors import TaskFailed
     from vismem.path_io import read_path
     from vismem.stages import plan_path
 
-    batch, seed = item
-    rules, variants = _STATE["batches"][batch]
-    cfg, ws = _STATE["cfg"], _STATE["ws"]
-    cam = cfg.camera
     t0 = time.perf_counter()
-    task = draw_task(seed, _STATE["photos"], cam.K, cam.size, rules, _STATE["reachable"])
+    cam = cfg.camera
+    task = draw_task(seed, photos, cam.K, cam.size, rules, reachable)
     if task is None:
-        return {"seed": seed, "status": "redrawn", "why": "no acceptable pair of views"}
+        return {"seed": seed, "status": "redrawn", "why": "no acceptable pair of views"}, None
     out = {"seed": seed, "task": task}
     tcfg = cfg.replace(
         "task",
@@ -385,13 +395,29 @@ def process_seed(item: tuple[str, int]) -> dict:
     try:
         plan_path.run(tcfg, ws, task=task.name, overwrite=True)
     except TaskFailed as e:
-        return {**out, "status": "redrawn", "why": f"no path: {e}"}
-    path, gt, _ = read_path(ws / "paths" / f"{task.name}.h5")
+        return {**out, "status": "redrawn", "why": f"no path: {e}"}, None
+    path, _, _ = read_path(ws / "paths" / f"{task.name}.h5")
     n_images = path.N + 1
     out.update(n_images=n_images, matches=[len(p.idx_i) for p in path.pairs])
     if n_images < rules.min_path_images:
-        return {**out, "status": "redrawn", "why": f"path of {n_images} images (< 3)"}
-    out["plan_s"] = time.perf_counter() - t0
+        return {**out, "status": "redrawn", "why": f"path of {n_images} images (< 3)"}, None
+    out.update(status="accepted", plan_s=time.perf_counter() - t0)
+    return out, tcfg
+
+
+def process_seed(item: tuple[str, int]) -> dict:
+    """Draw, plan and servo the task of ``item`` = (batch, seed); a dict whose ``status`` is
+    accepted or redrawn (with ``why``)."""
+    from vismem.path_io import read_path
+
+    batch, seed = item
+    rules, variants = _STATE["batches"][batch]
+    cfg, ws = _STATE["cfg"], _STATE["ws"]
+    out, tcfg = plan_task(cfg, ws, seed, rules, _STATE["photos"], _STATE["reachable"])
+    if tcfg is None:
+        return out
+    task = out["task"]
+    path, gt, _ = read_path(ws / "paths" / f"{task.name}.h5")
     runs = {}
     for variant in variants:
         robot = _STATE["robot"] if variant == "base" else _STATE["robust_robot"]

@@ -48,10 +48,17 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 
 from batch_servo import machine  # noqa: E402
 from servo_fixtures import make_path, pose  # noqa: E402
+from trajectory_measures import (  # noqa: E402
+    distance_to_polyline,
+    length,
+    mean_distance_pct,
+    pp_true_in_psi0,
+    reference_polylines,
+    resample,
+)
 
 from vismem.config import Config, load_config  # noqa: E402
 from vismem.servo.loop import run_closed_loop  # noqa: E402
-from vismem.sim.camera import pixels_to_plane, project  # noqa: E402
 from vismem.sim.robot import make_robot  # noqa: E402
 from vismem.stages.servo_sim import make_controller  # noqa: E402
 
@@ -96,48 +103,6 @@ SHIFTS_M = (0.0, 0.02, 0.04)
 
 
 # --- measures ----------------------------------------------------------------------------------
-def pp_true_in_psi0(K: np.ndarray, w_T_c: np.ndarray, w_T_c0: np.ndarray) -> np.ndarray:
-    """Ground truth: where each camera's optical axis meets the plane, in ψ0's pixels."""
-    pp = K[:2, 2][None]
-    X = np.array([pixels_to_plane(K, T, pp)[0] for T in w_T_c])
-    uv, _ = project(K, np.linalg.inv(w_T_c0), np.c_[X, np.zeros(len(X))])
-    return uv
-
-
-def length(P: np.ndarray) -> float:
-    P = P[np.all(np.isfinite(P), axis=1)]
-    return float(np.sum(np.linalg.norm(np.diff(P, axis=0), axis=1))) if len(P) > 1 else 0.0
-
-
-def resample(P: np.ndarray, n: int = 400) -> np.ndarray:
-    s = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(P, axis=0), axis=1))]
-    u = np.linspace(0.0, s[-1], n)
-    return np.column_stack([np.interp(u, s, P[:, k]) for k in range(P.shape[1])])
-
-
-def distance_to_polyline(P: np.ndarray, Q: np.ndarray) -> np.ndarray:
-    """Distance of each point of P (n, 2) to the polyline Q (m, 2)."""
-    a, b = Q[:-1][None], Q[1:][None]
-    d = b - a
-    t = np.sum((P[:, None] - a) * d, axis=2) / np.maximum(np.sum(d * d, axis=2), 1e-12)
-    t = np.clip(t, 0.0, 1.0)
-    foot = a + t[..., None] * d
-    return np.min(np.linalg.norm(P[:, None] - foot, axis=2), axis=1)
-
-
-def reference_polylines(path, gt: list[np.ndarray], K: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(principal points of the path views, centroids of the sets M_i), in ψ0's pixels."""
-    views = pp_true_in_psi0(K, np.array(gt), gt[0])
-    cents = [views[0]]
-    for i, pair in enumerate(path.pairs):
-        uv = path.images[i].points_uv[pair.idx_i]
-        X = pixels_to_plane(K, gt[i], uv)
-        c, _ = project(K, np.linalg.inv(gt[0]), np.c_[X, np.zeros(len(X))])
-        cents.append(c.mean(axis=0))
-    cents.append(views[-1])
-    return views, np.array(cents)
-
-
 def measure(res, K, gt, views, cents) -> dict:
     s = res.summary
     w_T_c = np.array(res.rows["w_T_c"])
@@ -162,11 +127,6 @@ def measure(res, K, gt, views, cents) -> dict:
         "min_visible": int(s["min_visible"]),
         "_P": w_T_c[:, :3, 3],
     }
-
-
-def mean_distance_pct(P: np.ndarray, Q: np.ndarray) -> float:
-    """Mean distance between two 3D trajectories resampled by arc length, % of P's length."""
-    return float(100 * np.mean(np.linalg.norm(resample(P) - resample(Q), axis=1)) / length(P))
 
 
 def set_extents(path, gt, K) -> list[float]:

@@ -1,0 +1,128 @@
+"""The comparison benchmark of experiment A (``benchmarks/compare_methods.py``): its paired
+ratios and bootstrap against cases with known answers, and the benchmark itself on a small
+batch. No test here asserts an ordering between methods: that is what the study measures."""
+
+from __future__ import annotations
+
+import csv
+import itertools
+import math
+import shutil
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "benchmarks"))
+
+import compare_methods as cm  # noqa: E402
+from paired_stats import bootstrap_medians, median_ci, paired_ratios  # noqa: E402
+
+
+def test_paired_ratios_pair_only_tasks_both_converged():
+    a = np.array([2.0, 4.0, 6.0, np.nan, 9.0, 5.0])
+    b = np.array([1.0, 2.0, 3.0, 1.0, 3.0, 0.0])
+    ok = np.array([True, True, True, True, False, True])
+    # task 3: NaN value; task 4: not converged; task 5: zero reference
+    np.testing.assert_array_equal(paired_ratios(a, b, ok), [2.0, 2.0, 2.0])
+    e = median_ci(paired_ratios(a, b, ok))
+    assert (e.median, e.lo, e.hi, e.n) == (2.0, 2.0, 2.0, 3)
+    assert not e.below(2.0) and e.below(2.1)
+
+
+def test_bootstrap_medians_follow_the_exact_resampling_distribution():
+    # the median of 3 values drawn with replacement from (1, 2, 5): all 27 draws equally
+    # likely, so P(1) = P(5) = 7/27 (at least two of one end) and P(2) = 13/27
+    x = np.array([1.0, 2.0, 5.0])
+    exact = {}
+    for draw in itertools.product(x, repeat=3):
+        m = float(np.median(draw))
+        exact[m] = exact.get(m, 0) + 1 / 27
+    assert exact == pytest.approx({1.0: 7 / 27, 2.0: 13 / 27, 5.0: 7 / 27})
+    m = bootstrap_medians(x, n_boot=40000, seed=3)
+    for v, p in exact.items():
+        assert np.mean(m == v) == pytest.approx(p, abs=0.01)
+    e = median_ci(x, n_boot=40000)
+    assert (e.median, e.lo, e.hi) == (2.0, 1.0, 5.0)
+
+
+def test_median_ci_matches_the_normal_theory_on_a_large_sample():
+    # the median of n normal values has standard error sqrt(pi/2) σ / sqrt(n): a 95 %
+    # interval of half-width 1.96 of that (±0.0346 for n = 5000, σ = 1)
+    x = np.random.default_rng(7).normal(10.0, 1.0, 5000)
+    e = median_ci(x, n_boot=2000)
+    half = 1.96 * math.sqrt(math.pi / 2) / math.sqrt(len(x))
+    assert (e.hi - e.lo) / 2 == pytest.approx(half, rel=0.15)
+    assert e.lo < 10.0 < e.hi
+    assert median_ci(np.array([])).n == 0 and not median_ci(np.array([])).finite()
+
+
+def test_write_section_keeps_the_text_around_it(tmp_path):
+    doc = tmp_path / "doc.md"
+    doc.write_text("# Title\n\nhand-written\n")
+    cm.write_section(doc, "table 1")
+    assert doc.read_text().startswith("# Title\n\nhand-written\n")
+    doc.write_text(doc.read_text() + "\nafter\n")
+    cm.write_section(doc, "table 2")
+    text = doc.read_text()
+    assert "table 2" in text and "table 1" not in text
+    assert text.startswith("# Title") and text.rstrip().endswith("after")
+
+
+def test_variant_names_parse():
+    s = cm.parse_variant("ibvs-switching+ibvs_switching.switch_min_points=8")
+    assert s.method == "ibvs-switching"
+    assert s.overrides == (("ibvs_switching", "switch_min_points", 8),)
+    assert cm.parse_variant("potential-lookahead50").law == ("lookahead", 0.5)
+    with pytest.raises(ValueError):
+        cm.parse_variant("nonsense")
+
+
+@pytest.mark.slow
+def test_benchmark_on_a_small_batch(paper_workspace, tmp_path):
+    ws = tmp_path / "ws"
+    shutil.copytree(paper_workspace, ws, ignore=shutil.ignore_patterns("paths", "runs"))
+    n = 5
+    st = cm.main([
+        "--batch-n", str(n), "--crossing-n", "0", "--no-paper", "--robot", "free",
+        "--jobs", "2", "--variants", "potential-lookahead50", "--sweep", "20",
+        "--workspace", str(ws), "--out", str(tmp_path / "A.md"),
+        "--csv", str(tmp_path / "A.csv"), "--figures", str(tmp_path / "fig"),
+    ])  # fmt: skip
+    labels = [s.label for s in st.plan.methods] + ["potential-lookahead50"]
+    tasks = sorted({r["task"] for r in st.rows})
+    assert len(tasks) == n
+    # one row per task and label at the profile of the variants (every method runs there)
+    study = [r for r in st.rows if r["profile"] == st.plan.study_profile]
+    assert sorted((r["task"], r["label"]) for r in study) == sorted(
+        itertools.product(tasks, labels)
+    )
+    pot = [r for r in st.rows if r["label"] == "potential"]
+    assert all(r["converged"] for r in pot), [(r["task"], r["reason"]) for r in pot]
+    for r in st.rows:
+        for k in ("pp_path_px", "pp_true_px", "path_3d_m", "rotation_deg", "max_tilt_deg",
+                  "to_views_px"):  # fmt: skip
+            assert math.isfinite(r[k]) and r[k] >= 0, (r["task"], r["label"], k, r[k])
+        if r["converged"]:
+            assert math.isfinite(r["time_s"]) and r["time_s"] > 0
+            assert math.isfinite(r["handover_mm"]) and r["handover_step"] >= 0
+            # the estimated and the ground-truth pp paths are the same measure
+            assert r["pp_path_px"] == pytest.approx(r["pp_true_px"], rel=0.02)
+    for A in st.aggs.values():
+        assert [a.label for a in A] == labels[: len(A)]
+        for a in A:
+            assert a.n == n
+            if a.converged:
+                assert all(math.isfinite(v) for v in a.medians.values()), a
+                assert all(e.finite() for e in a.ratios.values()), a
+        ref = next(a for a in A if a.label == "potential")
+        assert all((e.median, e.lo, e.hi) == (1.0, 1.0, 1.0) for e in ref.ratios.values())
+    assert st.sweeps["batch"][0]["potential"].finite()
+    with (tmp_path / "A.csv").open() as f:
+        assert len(list(csv.DictReader(f))) == len(st.rows)
+    text = (tmp_path / "A.md").read_text()
+    assert all(f"| {lab} |" in text for lab in labels)
+    assert (tmp_path / "fig" / "compare_ratios.png").stat().st_size > 0
+    assert (tmp_path / "fig" / "compare_sweep.png").stat().st_size > 0
