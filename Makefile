@@ -6,7 +6,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 WS ?= workspaces/paper
 
-.PHONY: venv test test-fast lint format demo bench study-a clean
+.PHONY: venv test test-fast lint format demo bench study-a compare clean
 
 $(STAMP): pyproject.toml
 	test -d $(VENV) || $(PY) -m venv $(VENV)
@@ -40,6 +40,12 @@ bench: $(STAMP)
 # experiment A's sensitivity study; regenerates the tables of docs/EXPERIMENT-A.md
 study-a: $(STAMP)
 	$(BIN)/python benchmarks/study_experiment_a.py
+
+# experiment A as a study: every method on the paper task and two 20-task batches, paired
+# ratios with bootstrap CIs, threshold sweeps, the mechanism's variants; regenerates
+# docs/EXPERIMENT-A.md's generated section, docs/EXPERIMENT-A.csv and docs/figures/compare_*.png
+compare: $(STAMP)
+	$(BIN)/python benchmarks/compare_methods.py
 
 clean:
 	rm -rf $(VENV) .pytest_cache

@@ -370,9 +370,10 @@ def _run_wrong_K(cfg, ws: Path, task: str, factor: float) -> dict:
 
 
 def plan_task(
-    cfg, ws: Path, seed: int, rules: DrawRules, photos, reachable
+    cfg, ws: Path, seed: int, rules: DrawRules, photos, reachable, replan: bool = True
 ) -> tuple[dict, object | None]:
-    """Draw the task of ``seed`` and plan its path in ``ws`` (``paths/batch<seed>.h5``).
+    """Draw the task of ``seed`` and plan its path in ``ws`` (``paths/batch<seed>.h5``;
+    with ``replan`` False a path already there, newer than the index, is kept).
 
     Returns (description, task config): the description has ``seed``, ``status`` (accepted,
     or redrawn with ``why``), ``task``, ``n_images``, ``matches`` and ``plan_s``; the task
@@ -392,11 +393,14 @@ def plan_task(
         "task",
         dataclasses.replace(cfg.task, name=task.name, initial=task.initial, desired=task.desired),
     )
+    out_path = ws / "paths" / f"{task.name}.h5"
     try:
-        plan_path.run(tcfg, ws, task=task.name, overwrite=True)
+        fresh = out_path.exists() and out_path.stat().st_mtime > (ws / "index.h5").stat().st_mtime
+        if replan or not fresh:
+            plan_path.run(tcfg, ws, task=task.name, overwrite=True)
     except TaskFailed as e:
         return {**out, "status": "redrawn", "why": f"no path: {e}"}, None
-    path, _, _ = read_path(ws / "paths" / f"{task.name}.h5")
+    path, _, _ = read_path(out_path)
     n_images = path.N + 1
     out.update(n_images=n_images, matches=[len(p.idx_i) for p in path.pairs])
     if n_images < rules.min_path_images:

@@ -126,3 +126,19 @@ def test_benchmark_on_a_small_batch(paper_workspace, tmp_path):
     assert all(f"| {lab} |" in text for lab in labels)
     assert (tmp_path / "fig" / "compare_ratios.png").stat().st_size > 0
     assert (tmp_path / "fig" / "compare_sweep.png").stat().st_size > 0
+
+
+def test_with_key_sets_nested_and_moved_keys():
+    from vismem.config import load_config
+
+    cfg = load_config(ROOT / "configs" / "paper.yaml")
+    spec = cm.Spec(
+        "x", "potential", (("servo", "n_m", 11), ("ibvs_switching", "switch_min_points", 9))
+    )
+    out = cm.configured(cfg, spec, "native", "free", 3)
+    servo = out.servo
+    n_m = servo.n_m if hasattr(servo, "n_m") else servo.perception.n_m
+    assert n_m == 11 and out.ibvs_switching.switch_min_points == 9
+    assert out.robot.kind == "free" and out.loop.seed == 3
+    with pytest.raises(KeyError):
+        cm.with_key(cfg.servo, "no_such_key", 1, "servo")

@@ -1,7 +1,9 @@
 """The paper's two experiments (§IV) on a small task: the three methods from the same view.
 
-A (Fig. 6, 7): the principal point's path projected into ψ0 (``pp_path_length_px``) is
-shorter for the proposed method than for both baselines.
+A (Fig. 6, 7): every method converges on it. The paper's claim that the proposed method's
+principal-point path in ψ0 is shorter than both baselines' is what
+``benchmarks/compare_methods.py`` measures over batches of tasks (docs/EXPERIMENT-A.md); no
+test asserts an ordering between methods.
 B (Fig. 8): with two intermediate path images replaced by their 180° in-plane rotations
 (plan-path's ``apply_rotations``), the proposed method's 3D trajectory stays nearly the
 same (mean distance ≤ 1 % of the path length, trajectories compared after arc-length
@@ -106,23 +108,6 @@ def test_experiment_A_every_method_converges(runs_A):
         assert res.converged, (m, res.reason)
         assert res.summary["final_error_mm"] <= 1.0, m
         assert res.summary["final_error_deg"] <= 0.1, m
-
-
-@pytest.mark.slow
-def test_experiment_A_potential_shorter_than_sequential(runs_A):
-    pp = {m: r.summary["pp_path_length_px"] for m, r in runs_A.items()}
-    assert pp["potential"] < pp["ibvs-sequential"], pp
-
-
-@pytest.mark.slow
-@pytest.mark.xfail(
-    strict=True,
-    reason="not reproduced: on this task potential 1217 px, ibvs-switching 1144 px; on the "
-    "paper task 1564 vs 1341 px (docs/EXPERIMENT-A.md)",
-)
-def test_experiment_A_potential_shorter_than_switching(runs_A):
-    pp = {m: r.summary["pp_path_length_px"] for m, r in runs_A.items()}
-    assert pp["potential"] < pp["ibvs-switching"], pp
 
 
 @pytest.mark.slow
