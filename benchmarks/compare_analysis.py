@@ -161,58 +161,69 @@ def _ci(e: Estimate, nd: int = 3) -> str:
     return f"{e.median:.{nd}f} [{e.lo:.{nd}f}, {e.hi:.{nd}f}]"
 
 
-def aggregate_table(aggs: list[Aggregate]) -> list[str]:
-    L = [
-        "| method | converged | median pp path px | ratio pp path | median 3D path m | "
-        "ratio 3D path | median rotation ° | ratio rotation | median time s | ratio time | "
-        "max tilt ° | min visible | blind steps | median hand-over mm | "
-        "median dist. to views px |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+def md_table(head: list[str], body: list[list[str]]) -> list[str]:
+    """A markdown table's lines."""
+    return [
+        "| " + " | ".join(head) + " |",
+        "|" + "---|" * len(head),
+        *("| " + " | ".join(r) + " |" for r in body),
     ]
+
+
+def aggregate_table(aggs: list[Aggregate]) -> list[str]:
+    head = [
+        "method", "converged", "median pp path px", "ratio pp path", "median 3D path m",
+        "ratio 3D path", "median rotation °", "ratio rotation", "median time s", "ratio time",
+        "max tilt °", "min visible", "blind steps", "median hand-over mm",
+        "median dist. to views px",
+    ]  # fmt: skip
+    body = []
     for a in aggs:
         m, r = a.medians, a.ratios
-        L.append(
-            f"| {a.label} | {a.converged}/{a.n} | {_f(m['pp_path_px'])} | "
-            f"{_ci(r['pp_path_px'])} | {_f(m['path_3d_m'], 3)} | {_ci(r['path_3d_m'])} | "
-            f"{_f(m['rotation_deg'], 1)} | {_ci(r['rotation_deg'])} | {_f(m['time_s'], 1)} | "
-            f"{_ci(r['time_s'])} | {_f(a.max_tilt_deg, 1)} | {a.min_visible} | "
-            f"{a.blind_steps} | {_f(m['handover_mm'], 1)} | {_f(m['to_views_px'], 1)} |"
-        )
-    return L
+        body.append([
+            a.label, f"{a.converged}/{a.n}", _f(m["pp_path_px"]), _ci(r["pp_path_px"]),
+            _f(m["path_3d_m"], 3), _ci(r["path_3d_m"]), _f(m["rotation_deg"], 1),
+            _ci(r["rotation_deg"]), _f(m["time_s"], 1), _ci(r["time_s"]), _f(a.max_tilt_deg, 1),
+            str(a.min_visible), str(a.blind_steps), _f(m["handover_mm"], 1),
+            _f(m["to_views_px"], 1),
+        ])  # fmt: skip
+    return md_table(head, body)
 
 
 def task_table(rows: list[dict]) -> list[str]:
-    L = [
-        "| method | profile | converged | steps | time s | pp path px (est.) | pp path px (true) "
-        "| 3D path m | rotation ° | max tilt ° | min visible | blind steps | hand-over mm | "
-        "dist. to views px |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
-    ]
-    for r in rows:
-        conv = "yes" if r["converged"] else f"no: {r['reason']}"
-        L.append(
-            f"| {r['label']} | {r['profile']} | {conv} | {r['steps']} | {_f(r['time_s'], 1)} | "
-            f"{_f(r['pp_path_px'])} | {_f(r['pp_true_px'])} | {_f(r['path_3d_m'], 3)} | "
-            f"{_f(r['rotation_deg'], 1)} | {_f(r['max_tilt_deg'], 1)} | {r['min_visible']} | "
-            f"{r['blind_steps']} | {_f(r['handover_mm'], 1)} | {_f(r['to_views_px'], 1)} |"
-        )
-    return L
+    head = [
+        "method", "profile", "converged", "steps", "time s", "pp path px (est.)",
+        "pp path px (true)", "3D path m", "rotation °", "max tilt °", "min visible",
+        "blind steps", "hand-over mm", "dist. to views px",
+    ]  # fmt: skip
+    body = [
+        [
+            r["label"], r["profile"], "yes" if r["converged"] else f"no: {r['reason']}",
+            str(r["steps"]), _f(r["time_s"], 1), _f(r["pp_path_px"]), _f(r["pp_true_px"]),
+            _f(r["path_3d_m"], 3), _f(r["rotation_deg"], 1), _f(r["max_tilt_deg"], 1),
+            str(r["min_visible"]), str(r["blind_steps"]), _f(r["handover_mm"], 1),
+            _f(r["to_views_px"], 1),
+        ]
+        for r in rows
+    ]  # fmt: skip
+    return md_table(head, body)
 
 
 def sweep_markdown(sweep: list[dict]) -> list[str]:
-    L = [
-        "| N | potential: median pp path px [95 % CI] | potential: failures | "
-        "ibvs-switching: median pp path px [95 % CI] | ibvs-switching: failures | "
-        "paired ratio potential / switching |",
-        "|---|---|---|---|---|---|",
-    ]
-    for s in sweep:
-        L.append(
-            f"| {s['N']} | {_ci(s['potential'], 0)} | {_f(100 * s['potential fail'])} % | "
-            f"{_ci(s['ibvs-switching'], 0)} | {_f(100 * s['ibvs-switching fail'])} % | "
-            f"{_ci(s['ratio'])} |"
-        )
-    return L
+    head = [
+        "N", "potential: median pp path px [95 % CI]", "potential: failures",
+        "ibvs-switching: median pp path px [95 % CI]", "ibvs-switching: failures",
+        "paired ratio potential / switching",
+    ]  # fmt: skip
+    body = [
+        [
+            str(s["N"]), _ci(s["potential"], 0), f"{_f(100 * s['potential fail'])} %",
+            _ci(s["ibvs-switching"], 0), f"{_f(100 * s['ibvs-switching fail'])} %",
+            _ci(s["ratio"]),
+        ]
+        for s in sweep
+    ]  # fmt: skip
+    return md_table(head, body)
 
 
 def figures(out_dir: Path, sweeps: dict[str, list[dict]], aggs: dict[str, list[Aggregate]]):
@@ -416,19 +427,21 @@ def markdown(st: Study) -> str:
             "ibvs-switching at its shortest converging threshold has a 95 % CI entirely "
             "below 1.",
             "",
-            "| batch | variant | visibility kept | no blind step | converged | "
-            "ratio pp path to switching [95 % CI] | ships |",
-            "|---|---|---|---|---|---|---|",
         ]
-        for b, V in st.verdicts.items():
-            for v in V:
-                L.append(
-                    f"| {b} | {v['label']} | {'yes' if v['visibility'] else 'NO'} | "
-                    f"{'yes' if v['no_blind'] else 'NO'} | {100 * v['rate']:.0f} % "
-                    f"{'' if v['rate_ok'] else '(below the potential)'} | "
-                    f"{_ci(v['vs_switching'])} vs `{v['switching']}` | "
-                    f"{'yes' if v['ships'] else 'no'} |"
-                )
+        body = [
+            [
+                b, v["label"], "yes" if v["visibility"] else "NO",
+                "yes" if v["no_blind"] else "NO",
+                f"{100 * v['rate']:.0f} %" + ("" if v["rate_ok"] else " (below the potential)"),
+                f"{_ci(v['vs_switching'])} vs `{v['switching']}`", "yes" if v["ships"] else "no",
+            ]
+            for b, V in st.verdicts.items()
+            for v in V
+        ]  # fmt: skip
+        L += md_table(
+            ["batch", "variant", "visibility kept", "no blind step", "converged",
+             "ratio pp path to switching [95 % CI]", "ships"], body,
+        )  # fmt: skip
         L.append("")
     fails = [r for r in st.rows if not r["converged"]]
     L += ["### Runs that did not converge", ""]

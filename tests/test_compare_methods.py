@@ -142,3 +142,58 @@ def test_with_key_sets_nested_and_moved_keys():
     assert out.robot.kind == "free" and out.loop.seed == 3
     with pytest.raises(KeyError):
         cm.with_key(cfg.servo, "no_such_key", 1, "servo")
+
+
+def _row(task, label, pp, converged=True, min_visible=20, blind=0, threshold=""):
+    return {
+        "batch": "batch", "task": task, "seed": 0, "n_images": 4, "label": label,
+        "method": label.split(" ")[0], "threshold": threshold, "profile": "native",
+        "robot": "free", "converged": converged, "reason": "converged" if converged else "stall",
+        "steps": 100, "time_s": 4.0 if converged else math.nan, "pp_path_px": pp,
+        "pp_true_px": pp, "path_3d_m": pp / 2000, "rotation_deg": 10.0, "max_tilt_deg": 3.0,
+        "min_visible": min_visible, "blind_steps": blind, "handover_mm": 50.0,
+        "handover_deg": 1.0, "handover_step": 50, "to_views_px": 20.0, "final_error_mm": 0.1,
+        "final_error_deg": 0.01, "wall_s": 1.0,
+    }  # fmt: skip
+
+
+def test_analysis_on_rows_with_known_answers():
+    tasks = [f"t{k}" for k in range(6)]
+    rows = []
+    for k, t in enumerate(tasks):
+        base = 1000.0 + 100 * k
+        rows += [
+            _row(t, "potential", base),
+            _row(t, "ibvs-sequential", 1.1 * base),
+            _row(t, "ibvs-switching", 0.9 * base),
+            # N = 8: shorter still, but fails on one task; N = 10 converges everywhere
+            _row(t, "ibvs-switching N=8", 0.8 * base, converged=k != 0),
+            _row(t, "ibvs-switching N=10", 0.85 * base),
+            _row(t, "potential N=8", base),
+            _row(t, "potential N=10", base),
+            # a variant 0.8 of the potential: 0.8 / 0.85 of switching at N = 10
+            _row(t, "potential-x", 0.8 * base),
+            # one that loses the view once
+            _row(t, "potential-y", 0.7 * base, min_visible=12 if k == 2 else 20),
+        ]
+    plan = cm.RunPlan(
+        methods=tuple(cm.Spec(m, m) for m in cm.METHODS),
+        variants=(cm.Spec("potential-x", "potential"), cm.Spec("potential-y", "potential")),
+        sweep=tuple(cm.sweep_specs((8, 10, 20))),
+        profiles=("native",),
+        study_profile="native",
+    )
+    st = cm.analyse(rows, plan, {})
+    A = {a.label: a for a in st.aggs["batch, native"]}
+    assert A["ibvs-sequential"].ratios["pp_path_px"].median == pytest.approx(1.1)
+    assert A["ibvs-switching"].ratios["path_3d_m"].median == pytest.approx(0.9)
+    assert A["potential-x"].medians["pp_path_px"] == pytest.approx(0.8 * 1250)
+    sw = {s["N"]: s for s in st.sweeps["batch"]}
+    assert sw[8]["ibvs-switching fail"] == pytest.approx(1 / 6)
+    assert sw[10]["ratio"].median == pytest.approx(1 / 0.85)
+    # the shortest converging threshold: N = 8 fails once, so N = 10 (shorter than 20)
+    assert st.n_star["batch"] == 10
+    V = {v["label"]: v for v in st.verdicts["batch"]}
+    assert V["potential-x"]["vs_switching"].median == pytest.approx(0.8 / 0.85)
+    assert V["potential-x"]["ships"]
+    assert not V["potential-y"]["visibility"] and not V["potential-y"]["ships"]
