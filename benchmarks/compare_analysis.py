@@ -354,12 +354,15 @@ def analyse(rows: list[dict], plan, info: dict) -> Study:
             aggs[f"{b}, {p}"] = [aggregate(R, lab) for lab in labels]
         R = _by(rows, batch=b, profile=plan.study_profile)
         thresholds = sorted({s.threshold for s in plan.sweep})
-        if thresholds:
+        if thresholds and b in getattr(plan, "sweep_batches", (b,)):
             sweeps[b] = sweep_table(R, thresholds)
             n_star[b] = shortest_switching(sweeps[b])
-        else:
-            n_star[b] = None
-        verdicts[b] = [verdict(R, s.label, n_star[b]) for s in plan.variants]
+    for b in batches:
+        # a batch without its own sweep takes the threshold found on the first swept batch
+        N = n_star.get(b, next(iter(n_star.values()), None))
+        n_star[b] = N
+        R = _by(rows, batch=b, profile=plan.study_profile)
+        verdicts[b] = [verdict(R, s.label, N) for s in plan.variants]
     return Study(rows, plan, aggs, sweeps, verdicts, n_star, info)
 
 
@@ -403,7 +406,7 @@ def markdown(st: Study) -> str:
         L += [
             f"### Threshold sweep, {BATCH_TITLES[b]} (profile `{plan.study_profile}`)",
             "",
-            "The same threshold N for the potential's N_M (`servo.n_m`) and the switching "
+            "The same threshold N for the potential's N_M (`servo` N_M) and the switching "
             "baseline's rule (`ibvs_switching.switch_min_points`); median over the converged "
             "tasks. The switching baseline's shortest converging threshold (fewest failures, "
             f"then shortest median): N = {st.n_star[b]}.",

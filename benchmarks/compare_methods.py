@@ -71,6 +71,8 @@ FIGURES = ROOT / "docs" / "figures"
 
 METHODS = ("potential", "ibvs-sequential", "ibvs-switching")
 SWEEP_N = (8, 10, 15, 20, 30, 40)
+#: the methods whose threshold is swept, in the order they run
+SWEPT = ("ibvs-switching", "potential")
 #: the batches: name → (title, DrawRules, first seed); seeds as batch_servo.py's
 BATCHES = {
     "batch": (BATCH_TITLES["batch"], DrawRules(), 0),
@@ -175,16 +177,20 @@ class RunPlan:
     profiles: tuple[str, ...]
     #: the profile of the variants and the sweep
     study_profile: str
+    #: the batches the sweep runs on
+    sweep_batches: tuple[str, ...] = ("batch", "crossing")
 
-    def phases(self) -> list[list[tuple[Spec, str]]]:
-        """The (spec, profile) pairs to run on each task, in three phases (run on every task
-        in turn, so that a partial run already has the methods everywhere): the methods,
-        the variants, the sweep."""
+    def phases(self, batch: str = "batch") -> list[list[tuple[Spec, str]]]:
+        """The (spec, profile) pairs to run on a task of ``batch``, in phases (each run on
+        every task in turn, so that a partial run already has the methods everywhere): the
+        methods, the variants, the switching baseline's sweep, the potential's sweep (the
+        sweeps on the batches of ``sweep_batches`` only)."""
+        # a threshold equal to the defaults is the default run: not run twice
+        sweep = [s for s in self.sweep if s.threshold != DEFAULT_N and batch in self.sweep_batches]
         return [
             [(s, p) for p in self.profiles for s in self.methods],
             [(s, self.study_profile) for s in self.variants],
-            # a threshold equal to the defaults is the default run: not run twice
-            [(s, self.study_profile) for s in self.sweep if s.threshold != DEFAULT_N],
+            *([(s, self.study_profile) for s in sweep if s.method == m] for m in SWEPT),
         ]
 
     def runs(self) -> list[tuple[Spec, str]]:
@@ -342,17 +348,25 @@ def measure(res, K: np.ndarray, gt: list, views: np.ndarray, dt: float) -> dict:
     }
 
 
+#: what the runs do not depend on: the CLI and the report
+NOT_IN_KEY = ("vismem/cli/", "vismem/report/", "vismem/stages/report.py", "vismem/figures.py")
+
+
 def code_key() -> str:
-    """What a cached row depends on: the tree of vismem/, the benchmark's law prototypes and
-    the config (a git hash each; uncommitted changes are hashed in)."""
+    """What a cached row depends on: the files of vismem/ (but the CLI and the report), the
+    benchmark's law prototypes and the config, as git has them, uncommitted changes included."""
     import hashlib
     import subprocess
 
-    h = hashlib.sha1()
-    for what in ("vismem", "benchmarks/law_variants.py", "configs/paper.yaml"):
-        for cmd in (["git", "rev-parse", f"HEAD:{what}"], ["git", "diff", "HEAD", "--", what]):
-            r = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)
-            h.update(r.stdout.encode())
+    def git(*a: str) -> str:
+        return subprocess.run(["git", *a], cwd=ROOT, capture_output=True, text=True).stdout
+
+    files = [
+        f for f in git("ls-files", "vismem", "benchmarks/law_variants.py", "configs/paper.yaml")
+        .splitlines() if not f.startswith(NOT_IN_KEY)
+    ]  # fmt: skip
+    h = hashlib.sha1(git("ls-files", "-s", *files).encode())
+    h.update(git("diff", "HEAD", "--", *files).encode())
     return h.hexdigest()[:12]
 
 
@@ -488,6 +502,8 @@ def main(argv: list[str] | None = None) -> Study:
                     + ", or METHOD+section.key=value[+...]")  # fmt: skip
     ap.add_argument("--sweep", default=",".join(map(str, SWEEP_N)),
                     help="thresholds N of the sweep ('' for none)")  # fmt: skip
+    ap.add_argument("--sweep-batches", default=",".join(BATCHES),
+                    help="batches the sweep runs on")  # fmt: skip
     ap.add_argument("--profiles", default=None,
                     help="speed profiles (default: every one the loop has)")  # fmt: skip
     ap.add_argument("--workspace", type=Path, help="reuse/keep this workspace (default: temp); "
@@ -521,6 +537,7 @@ def main(argv: list[str] | None = None) -> Study:
         sweep=tuple(sweep_specs(thresholds)),
         profiles=profiles,
         study_profile="equal" if "equal" in profiles else profiles[0],
+        sweep_batches=tuple(b for b in args.sweep_batches.split(",") if b),
     )
     info = machine()
     info.update(
@@ -545,8 +562,9 @@ def main(argv: list[str] | None = None) -> Study:
         items = [
             {"ws": ws, "batch": d["batch"], "task_name": d["task_name"], "seed": d["seed"],
              "robot": args.robot, "runs": phase, "cache": cache}
-            for phase in plan.phases() if phase
+            for k in range(len(plan.phases()))
             for d in tasks
+            if (phase := plan.phases(d["batch"])[k])
         ]  # fmt: skip
 
         def progress(k, r):
