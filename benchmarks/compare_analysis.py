@@ -52,7 +52,7 @@ def _values(rows: list[dict], tasks: list[str], key: str) -> tuple[np.ndarray, n
     """(values, converged) of ``key`` in task order (NaN, False for a missing task)."""
     at = {r["task"]: r for r in rows}
     v = np.array([at[t][key] if t in at else math.nan for t in tasks], float)
-    ok = np.array([bool(at[t]["converged"]) if t in at else False for t in tasks])
+    ok = np.array([bool(at[t]["converged"]) if t in at else False for t in tasks], bool)
     return v, ok
 
 
@@ -93,6 +93,7 @@ def sweep_table(rows: list[dict], thresholds) -> list[dict]:
             rec[f"{m} fail"] = (
                 1.0 - sum(bool(r["converged"]) for r in mine) / len(mine) if mine else math.nan
             )
+            rec[f"{m} n"] = len(mine)
         v, ok_v = _values(_by(rows, label=lab["potential"]), tasks, "pp_path_px")
         r, ok_r = _values(_by(rows, label=lab["ibvs-switching"]), tasks, "pp_path_px")
         x = paired_ratios(v, r, ok_v & ok_r)
@@ -217,8 +218,10 @@ def sweep_markdown(sweep: list[dict]) -> list[str]:
     ]  # fmt: skip
     body = [
         [
-            str(s["N"]), _ci(s["potential"], 0), f"{_f(100 * s['potential fail'])} %",
-            _ci(s["ibvs-switching"], 0), f"{_f(100 * s['ibvs-switching fail'])} %",
+            str(s["N"]), _ci(s["potential"], 0),
+            f"{_f(100 * s['potential fail'])} % of {s['potential n']}",
+            _ci(s["ibvs-switching"], 0),
+            f"{_f(100 * s['ibvs-switching fail'])} % of {s['ibvs-switching n']}",
             _ci(s["ratio"]),
         ]
         for s in sweep

@@ -107,7 +107,8 @@ VARIANTS = {
     ),
     "potential-core25": Spec(
         "potential-core25", "potential", law=("core", 0.25),
-        doc="as above, ≤ 25 % of C_free",
+        doc="attracts only each set's core: the points nearest its centroid whose bounding box "
+        "covers ≤ 25 % of C_free",
     ),
     "potential-lookahead50": Spec(
         "potential-lookahead50", "potential", law=("lookahead", 0.5),
@@ -405,6 +406,8 @@ def run_task(item: dict) -> dict:
         if cached is not None and cached.exists():
             rows.append(json.loads(cached.read_text()))
             continue
+        if item.get("cached_only"):
+            continue
         cfg = configured(W["cfg"], spec, profile, item["robot"], max(item["seed"], 0))
         robot = make_robot(cfg.robot)
         t = time.perf_counter()
@@ -513,6 +516,9 @@ def main(argv: list[str] | None = None) -> Study:
     ap.add_argument("--out", type=Path, default=DOC, help="markdown file ('-': print only)")
     ap.add_argument("--csv", type=Path, default=CSV)
     ap.add_argument("--figures", type=Path, default=FIGURES)
+    ap.add_argument("--cached-only", action="store_true",
+                    help="with --cache: tables from the cached rows alone (runs not cached "
+                    "are left out, and the tables count what is there)")  # fmt: skip
     ap.add_argument("--raw", type=Path, help="also pickle the rows, plan and info to this file")
     ap.add_argument("--report-from", type=Path,
                     help="only rewrite the tables, CSV and figures from a --raw file")  # fmt: skip
@@ -561,7 +567,8 @@ def main(argv: list[str] | None = None) -> Study:
         cache = args.cache / code_key() if args.cache else None
         items = [
             {"ws": ws, "batch": d["batch"], "task_name": d["task_name"], "seed": d["seed"],
-             "robot": args.robot, "runs": phase, "cache": cache}
+             "robot": args.robot, "runs": phase, "cache": cache,
+             "cached_only": args.cached_only}
             for k in range(len(plan.phases()))
             for d in tasks
             if (phase := plan.phases(d["batch"])[k])
