@@ -236,7 +236,7 @@ def figures(out_dir: Path, sweeps: dict[str, list[dict]], aggs: dict[str, list[A
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from vismem.figures import style
+    from vismem.report.figures.style import style
 
     out_dir.mkdir(parents=True, exist_ok=True)
     written = []

@@ -350,7 +350,7 @@ def measure(res, K: np.ndarray, gt: list, views: np.ndarray, dt: float) -> dict:
 
 
 #: what the runs do not depend on: the CLI and the report
-NOT_IN_KEY = ("vismem/cli/", "vismem/report/", "vismem/stages/report.py", "vismem/figures.py")
+NOT_IN_KEY = ("vismem/cli/", "vismem/report/", "vismem/stages/report.py")
 
 
 def code_key() -> str:
