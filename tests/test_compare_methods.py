@@ -157,7 +157,7 @@ def _row(task, label, pp, converged=True, min_visible=20, blind=0, threshold="")
     }  # fmt: skip
 
 
-def test_analysis_on_rows_with_known_answers():
+def test_analysis_on_rows_with_known_answers(tmp_path):
     tasks = [f"t{k}" for k in range(6)]
     rows = []
     for k, t in enumerate(tasks):
@@ -197,3 +197,12 @@ def test_analysis_on_rows_with_known_answers():
     assert V["potential-x"]["vs_switching"].median == pytest.approx(0.8 / 0.85)
     assert V["potential-x"]["ships"]
     assert not V["potential-y"]["visibility"] and not V["potential-y"]["ships"]
+    info = {
+        "command": "test", "date": "-", "cpu": "-", "nproc": 2, "python": "-", "commit": "-",
+        "dirty": "", "jobs": 1, "wall_s": 1.0, "cpu_s": 1.0, "load": (1.0,), "load_end": (1.0,),
+        "robot": "free",
+    }  # fmt: skip
+    text = cm.markdown(cm.analyse(rows, plan, info))
+    assert "| batch | potential-x | yes | yes | 100 % | 0.941 [0.941, 0.941] vs" in text
+    written = cm.figures(tmp_path, st.sweeps, st.aggs)
+    assert [p.name for p in written] == ["compare_sweep.png", "compare_ratios.png"]
