@@ -181,12 +181,16 @@ def draw_task(
     size: tuple[int, int],
     rules: DrawRules = DrawRules(),
     reachable=None,
+    draw_view=None,
 ) -> Task | None:
     """The first pair of views drawn from ``seed`` that passes the geometric rules, or None.
 
     ``reachable(w_T_c) -> (ok, reason)`` checks the robot (skipped when None). Ground truth
     is used freely here: this chooses the task, it does not control anything.
+    ``draw_view(rng, rules) -> ViewSpec`` draws one view (default: :func:`_draw_view`; the
+    mobile batch draws views its robot's camera can take).
     """
+    draw_view = draw_view or _draw_view
     from vismem.sim.camera import plane_footprint, polygon_area
 
     rng = np.random.default_rng(seed)
@@ -196,7 +200,7 @@ def draw_task(
         rejected[why] = rejected.get(why, 0) + 1
 
     for _ in range(rules.max_draws):
-        a, b = _draw_view(rng, rules), _draw_view(rng, rules)
+        a, b = draw_view(rng, rules), draw_view(rng, rules)
         dist = float(np.linalg.norm(np.subtract(a.xyz, b.xyz)))
         if dist < rules.min_distance_m:
             reject("views too close")

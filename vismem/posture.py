@@ -69,8 +69,7 @@ class PostureConfig:
     )
     pivot_tol_m: float = option(
         0.01,
-        doc="turning round: the axle centre is at the pivot (below the desired camera) within "
-        "this",
+        doc="turning round: the axle centre is at the pivot (below the desired camera) within this",
         unit="m",
         min=1e-4,
     )
@@ -85,15 +84,18 @@ class PostureConfig:
     tol_m: float = option(
         0.002,
         doc="converged when the estimated distance of the base to its desired pose is below "
-        "this (mean of the last hold_steps estimates)",
+        "this (mean of the estimates over hold_s)",
         unit="m",
         min=0.0,
     )
     tol_deg: float = option(
         0.2, doc="... and its estimated heading error below this", unit="deg", min=0.0
     )
-    hold_steps: int = option(
-        8, doc="convergence is judged on the mean of this many last estimates", min=1
+    hold_s: float = option(
+        0.32,
+        doc="convergence is judged on the mean of the estimates over this long",
+        unit="s",
+        min=0.0,
     )
 
 
@@ -200,8 +202,10 @@ class PostureLaw:
         if self.stage == "pivot":
             dist, bearing = self._to_pivot(pose_err)
             if dist > cfg.pivot_tol_m:
-                facing = bearing if abs(bearing) <= math.pi / 2 else math.remainder(
-                    bearing - math.pi, 2 * math.pi
+                facing = (
+                    bearing
+                    if abs(bearing) <= math.pi / 2
+                    else math.remainder(bearing - math.pi, 2 * math.pi)
                 )
                 return np.array(
                     [cfg.gain_distance * dist * math.cos(bearing), cfg.gain_alpha * facing]
@@ -234,17 +238,19 @@ class PostureLaw:
 
 
 class PostureConvergence:
-    """Converged when the mean of the last ``hold_steps`` planar errors is within the
+    """Converged when the mean of the planar errors over ``hold_s`` is within the
     tolerances (a single near-goal estimate jitters with the image noise)."""
 
-    def __init__(self, cfg: PostureConfig):
+    def __init__(self, cfg: PostureConfig, dt_s: float = 0.04):
         self.cfg = cfg
+        #: estimates averaged (``hold_s`` in control periods, at least one)
+        self.hold_steps = max(1, int(round(cfg.hold_s / dt_s)))
         self._last: list[np.ndarray] = []
 
     def update(self, pose_err: np.ndarray) -> bool:
         cfg = self.cfg
-        self._last = [*self._last, np.asarray(pose_err, float)][-cfg.hold_steps :]
-        if len(self._last) < cfg.hold_steps:
+        self._last = [*self._last, np.asarray(pose_err, float)][-self.hold_steps :]
+        if len(self._last) < self.hold_steps:
             return False
         m = np.mean(self._last, axis=0)
         return bool(math.hypot(m[0], m[1]) <= cfg.tol_m and abs(math.degrees(m[2])) <= cfg.tol_deg)
