@@ -60,6 +60,7 @@ SUMMARY_KEYS = (
     "min_visible",
     "blind_steps",
     "median_step_ms",
+    "speed_profile",
 )
 
 

@@ -23,6 +23,7 @@ from vismem.geometry import pose_inv, theta_u
 from vismem.options import option
 from vismem.path import ImagePath
 from vismem.servo.controller import H_DIRECT
+from vismem.servo.speed_profile import SpeedProfile, equal_speed, settle_error
 
 TIMING_PARTS = ("render", "track", "homographies", "control", "robot")
 
@@ -40,6 +41,28 @@ class LoopConfig:
     )
     max_angular_velocity_deg_s: float = option(
         30.0, doc="saturation of the camera's angular speed (0: none)", unit="deg/s", min=0.0
+    )
+    speed_profile: SpeedProfile = option(
+        "native",
+        doc="native: each method's twist as computed; equal: every twist rescaled along its "
+        "direction to the equal_* speeds, slowing near a view the controller converges onto "
+        "(docs/servo.md, 'Speed profiles')",
+    )
+    equal_linear_speed_mps: float = option(
+        0.03, doc="equal profile: the camera's linear speed", unit="m/s", min=1e-6
+    )
+    equal_angular_speed_deg_s: float = option(
+        6.0,
+        doc="equal profile: its angular speed, when the rotation is the larger part of the "
+        "twist (≈ the linear one over d̂: the same image speed)",
+        unit="deg/s",
+        min=1e-6,
+    )
+    equal_ramp_error: float = option(
+        0.05,
+        doc="equal profile: near a view the controller converges onto, the speed falls in "
+        "proportion to its error (|X_t|, or pixels / f) below this (0: no ramp)",
+        min=0.0,
     )
     image_noise_sigma_grey: float = option(
         0.0,
@@ -242,6 +265,7 @@ def run_closed_loop(
 def _loop(controller, robot, renderer, cfg: LoopConfig, rng, rows, result, progress):
     noise = np.empty(renderer.size[::-1], np.int16) if cfg.image_noise_sigma_grey > 0 else None
     w_max = math.radians(cfg.max_angular_velocity_deg_s)
+    f_px = float(np.mean(np.diag(renderer.K)[:2]))
     poses = []
     reason = f"max steps ({cfg.max_steps}) reached"
     converged = False
@@ -258,7 +282,7 @@ def _loop(controller, robot, renderer, cfg: LoopConfig, rng, rows, result, progr
         t1 = time.perf_counter()
         out = controller.step(img)
         t2 = time.perf_counter()
-        twist, _ = saturate(out.twist, cfg.max_linear_velocity_mps, w_max)
+        twist, _ = saturate(_profiled(out, cfg, f_px), cfg.max_linear_velocity_mps, w_max)
         st = None
         if out.status == "running":
             st = robot.step(twist, cfg.dt_s)
@@ -316,6 +340,19 @@ def _loop(controller, robot, renderer, cfg: LoopConfig, rng, rows, result, progr
     return poses, converged, reason
 
 
+def _profiled(out, cfg: LoopConfig, f_px: float) -> np.ndarray:
+    """The step's twist under ``cfg.speed_profile`` (before the saturation)."""
+    if cfg.speed_profile == "native":
+        return out.twist
+    return equal_speed(
+        out.twist,
+        cfg.equal_linear_speed_mps,
+        math.radians(cfg.equal_angular_speed_deg_s),
+        settle_error(out, f_px),
+        cfg.equal_ramp_error,
+    )
+
+
 def _finish(result: RunResult, poses: list, controller_cfg, cfg: LoopConfig) -> None:
     rows = result.rows
     s: dict = {
@@ -351,12 +388,17 @@ def _finish(result: RunResult, poses: list, controller_cfg, cfg: LoopConfig) -> 
     T = np.array(rows["timing_ms"]) if rows["timing_ms"] else np.zeros((0, len(TIMING_PARTS)))
     total = T.sum(axis=1) if len(T) else np.zeros(0)
     s["median_step_ms"] = float(np.median(total)) if len(total) else math.nan
+    s["speed_profile"] = cfg.speed_profile
     result.summary = s
     attrs = {
         "mean_step_ms": float(np.mean(total)) if len(total) else math.nan,
         "max_step_ms": float(np.max(total)) if len(total) else math.nan,
         "dt_s": cfg.dt_s,
     }
+    if cfg.speed_profile == "equal":
+        attrs["equal_linear_speed_mps"] = cfg.equal_linear_speed_mps
+        attrs["equal_angular_speed_deg_s"] = cfg.equal_angular_speed_deg_s
+        attrs["equal_ramp_error"] = cfg.equal_ramp_error
     for i, name in enumerate(TIMING_PARTS):
         attrs[f"median_{name}_ms"] = float(np.median(T[:, i])) if len(T) else math.nan
     d_hat = getattr(controller_cfg, "plane_distance_m", None)

@@ -43,8 +43,9 @@ def make_controller(method: str, config: Config, path, K: np.ndarray):
 
         return PotentialController(path, K, config.servo)
     from vismem.servo.baselines import make_baseline
+    from vismem.servo.speed_profile import method_options
 
-    section = getattr(config, METHOD_SECTIONS[method])
+    section = method_options(method, getattr(config, METHOD_SECTIONS[method]), config.loop)
     return make_baseline(method, path, K, section, config.servo, config.loop.dt_s)
 
 
