@@ -6,7 +6,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 WS ?= workspaces/paper
 
-.PHONY: venv test test-fast lint format demo bench study-a compare clean
+.PHONY: venv test test-fast lint format demo bench study-a compare study-servo clean
 
 $(STAMP): pyproject.toml
 	test -d $(VENV) || $(PY) -m venv $(VENV)
@@ -46,6 +46,11 @@ study-a: $(STAMP)
 # docs/EXPERIMENT-A.md's generated section, docs/EXPERIMENT-A.csv and docs/figures/compare_*.png
 compare: $(STAMP)
 	$(BIN)/python benchmarks/compare_methods.py
+
+# issue 10's tables: safeguards one at a time (README), intermediate views moved and the
+# speed profiles (docs/servo.md); ONLY=views (say) regenerates one
+study-servo: $(STAMP)
+	$(BIN)/python benchmarks/study_servo.py $(if $(ONLY),--only $(ONLY))
 
 clean:
 	rm -rf $(VENV) .pytest_cache
