@@ -293,6 +293,7 @@ def synthetic_run(
         "min_visible": int(steps["visible_selected"][sighted].min()),
         "blind_steps": int(np.sum(~sighted)),
         "median_step_ms": float(np.median(timing.sum(axis=1))),
+        "speed_profile": "native",
     }
     return RunRecord(
         summary=summary,

@@ -22,6 +22,8 @@ METRIC_COLUMNS = {
     "converged": "converged",
     "reason": "reason",
     "steps": "steps",
+    # steps and seconds compare methods only at one speed (loop.speed_profile: equal)
+    "speed_profile": "speed profile",
     "final_error_mm": "final error (mm)",
     "final_error_deg": "final error (°)",
     "path_length_m": "3D path (m)",

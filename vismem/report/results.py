@@ -32,7 +32,7 @@ def metrics_table(td: TaskData, table_id: str) -> str:
         cells = [f"<td class='text'>{esc(m)}</td>"]
         for key in METRIC_COLUMNS:
             v = r.summary.get(key)
-            text = "text" if key == "reason" else ""
+            text = "text" if key in ("reason", "speed_profile") else ""
             data = "" if num(v) is None else f" data-value='{esc(repr(float(v)))}'"
             if isinstance(v, bool | np.bool_):
                 data = f" data-value='{'true' if v else 'false'}'"
