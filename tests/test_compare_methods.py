@@ -80,6 +80,10 @@ def test_variant_names_parse():
         cm.parse_variant("nonsense")
 
 
+#: a variant named on the command line (a config override: no law prototype needed)
+VARIANT = "ibvs-switching+ibvs_switching.switch_min_points=10"
+
+
 @pytest.mark.slow
 def test_benchmark_on_a_small_batch(paper_workspace, tmp_path):
     ws = tmp_path / "ws"
@@ -87,11 +91,11 @@ def test_benchmark_on_a_small_batch(paper_workspace, tmp_path):
     n = 5
     st = cm.main([
         "--batch-n", str(n), "--crossing-n", "0", "--no-paper", "--robot", "free",
-        "--jobs", "2", "--variants", "potential-lookahead50", "--sweep", "20",
+        "--jobs", "2", "--variants", VARIANT, "--sweep", "20",
         "--workspace", str(ws), "--out", str(tmp_path / "A.md"),
         "--csv", str(tmp_path / "A.csv"), "--figures", str(tmp_path / "fig"),
     ])  # fmt: skip
-    labels = [s.label for s in st.plan.methods] + ["potential-lookahead50"]
+    labels = [s.label for s in st.plan.methods] + [VARIANT]
     tasks = sorted({r["task"] for r in st.rows})
     assert len(tasks) == n
     # one row per task and label at the profile of the variants (every method runs there)
