@@ -369,6 +369,33 @@ def analyse(rows: list[dict], plan, info: dict) -> Study:
     return Study(rows, plan, aggs, sweeps, verdicts, n_star, info)
 
 
+def summary(st: Study) -> list[str]:
+    """The headline figures, one line per batch and method: success and the paired ratio of
+    the pp path (and the 3D path) to the potential's."""
+    L = ["### Summary", ""]
+    for key, A in st.aggs.items():
+        b, p = key.split(", ")
+        ref = next((a for a in A if a.label == REFERENCE), None)
+        parts = []
+        for a in A:
+            if a.label == REFERENCE:
+                continue
+            parts.append(
+                f"`{a.label}` {a.converged}/{a.n}, pp path {_ci(a.ratios['pp_path_px'], 2)}, "
+                f"3D path {_ci(a.ratios['path_3d_m'], 2)}"
+            )
+        head = f"- **{BATCH_TITLES.get(b, b)}, `{p}`**: potential converged "
+        head += f"{ref.converged}/{ref.n}" if ref else "–"
+        L.append(head + "; against it (paired ratio, median [95 % CI]): " + "; ".join(parts) + ".")
+    for b, sw in st.sweeps.items():
+        ratios = ", ".join(f"N = {s['N']}: {_ci(s['ratio'], 2)}" for s in sw)
+        L.append(
+            f"- **Sweep, {BATCH_TITLES.get(b, b)}**: potential / ibvs-switching at the same "
+            f"threshold: {ratios}; switching's shortest converging threshold N = {st.n_star[b]}."
+        )
+    return [*L, ""]
+
+
 def markdown(st: Study) -> str:
     info, plan = st.info, st.plan
     L = [
@@ -395,6 +422,7 @@ def markdown(st: Study) -> str:
         "(ground truth, ψ0 pixels) to the polyline through the path views' principal points.",
         "",
     ]
+    L += summary(st)
     if st.rows and any(r["batch"] == "paper" for r in st.rows):
         L += ["### The paper task (`configs/paper.yaml`)", ""]
         L += task_table(_by(st.rows, batch="paper"))
