@@ -71,8 +71,6 @@ FIGURES = ROOT / "docs" / "figures"
 
 METHODS = ("potential", "ibvs-sequential", "ibvs-switching")
 SWEEP_N = (8, 10, 15, 20, 30, 40)
-#: the methods whose threshold is swept, in the order they run
-SWEPT = ("ibvs-switching", "potential")
 #: the batches: name → (title, DrawRules, first seed); seeds as batch_servo.py's
 BATCHES = {
     "batch": (BATCH_TITLES["batch"], DrawRules(), 0),
@@ -182,16 +180,19 @@ class RunPlan:
     sweep_batches: tuple[str, ...] = ("batch", "crossing")
 
     def phases(self, batch: str = "batch") -> list[list[tuple[Spec, str]]]:
-        """The (spec, profile) pairs to run on a task of ``batch``, in phases (each run on
-        every task in turn, so that a partial run already has the methods everywhere): the
-        methods, the variants, the switching baseline's sweep, the potential's sweep (the
-        sweeps on the batches of ``sweep_batches`` only)."""
+        """The (spec, profile) pairs to run on a task of ``batch``, in phases, each run on
+        every task in turn, so that a run stopped early already has the most important
+        rows everywhere: the methods; the variants on the first batch, then on the others;
+        the sweep (both methods at each threshold, task after task, on ``sweep_batches``)."""
+        first = next(iter(BATCHES))
+        variants = [(s, self.study_profile) for s in self.variants]
         # a threshold equal to the defaults is the default run: not run twice
         sweep = [s for s in self.sweep if s.threshold != DEFAULT_N and batch in self.sweep_batches]
         return [
             [(s, p) for p in self.profiles for s in self.methods],
-            [(s, self.study_profile) for s in self.variants],
-            *([(s, self.study_profile) for s in sweep if s.method == m] for m in SWEPT),
+            variants if batch in (first, "paper") else [],
+            variants if batch not in (first, "paper") else [],
+            [(s, self.study_profile) for s in sweep],
         ]
 
     def runs(self) -> list[tuple[Spec, str]]:
