@@ -99,6 +99,27 @@ def test_colour_and_16_bit_inputs_equal_grey(photo):
         np.testing.assert_array_equal(f.descriptors, grey.descriptors)
 
 
+def test_sift_budget_keeps_the_points_and_descriptors_of_describing_everything(
+    photo, monkeypatch
+):
+    """SIFT is told the budget (nfeatures) so that it describes only what is kept: the
+    result must be the strongest points of describing every point, bit for bit."""
+    import vismem.features as features
+
+    cfg = FeatureConfig(max_features=300)
+    budgeted = extract(photo, cfg)
+    real = cv2.SIFT_create
+
+    def describe_all(**kw):
+        return real(**{**kw, "nfeatures": 0})
+
+    monkeypatch.setattr(features.cv2, "SIFT_create", describe_all)
+    everything = extract(photo, cfg)
+    assert len(budgeted) == 300
+    for k in ("keypoints_uv", "descriptors", "scales", "orientations", "responses"):
+        np.testing.assert_array_equal(getattr(budgeted, k), getattr(everything, k), err_msg=k)
+
+
 def test_root_sift_descriptors_are_unit_and_positive(photo):
     f = extract(photo, FeatureConfig(max_features=200))
     assert np.all(f.descriptors >= 0)

@@ -187,8 +187,12 @@ def _from_table(T: np.ndarray, desc: np.ndarray, kind: str) -> Features:
 
 
 def _extract_sift(grey: np.ndarray, cfg: FeatureConfig) -> Features:
+    # SIFT is told the budget: it keeps the max_features strongest (ties at the boundary
+    # included) before describing, so the descriptors of the points dropped below are never
+    # computed. The kept points and their descriptors are those of describing every point
+    # and cutting after the canonical sort (each descriptor depends only on its keypoint).
     sift = cv2.SIFT_create(
-        nfeatures=0,
+        nfeatures=cfg.max_features,
         nOctaveLayers=cfg.sift_octave_layers,
         contrastThreshold=cfg.sift_contrast_threshold,
         edgeThreshold=cfg.sift_edge_threshold,
