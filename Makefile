@@ -34,7 +34,13 @@ format: $(STAMP)
 demo: $(STAMP)
 	bash scripts/demo.sh $(WS)
 
-bench: $(STAMP)
+# the benchmarks' own extra (pycolmap, for the COLMAP comparison) on top of the dev venv
+BENCH_STAMP := $(VENV)/.installed-bench
+$(BENCH_STAMP): $(STAMP) pyproject.toml
+	$(BIN)/pip install -q -e '.[dev,bench]'
+	touch $(BENCH_STAMP)
+
+bench: $(BENCH_STAMP)
 	$(BIN)/python benchmarks/run_all.py
 
 # experiment A's sensitivity study; regenerates the tables of docs/EXPERIMENT-A.md

@@ -25,6 +25,7 @@ import numpy as np
 
 from vismem.base import read_base
 from vismem.config import load_config
+from vismem.executors import one_thread, restore_threads
 from vismem.features import FeatureConfig, extract, read_features
 from vismem.matching import match_pair
 from vismem.retrieval import IndexConfig, VoteIndex
@@ -123,7 +124,7 @@ def bench_extract_match(ws: Path) -> None:
         for img in images:
             ts += timed(lambda img=img, cfg=cfg: extract(img, cfg), 3)
             feats.append(extract(img, cfg))
-        before = build_graph._single_thread()  # OpenCV and FAISS on one thread, as the workers
+        before = one_thread()  # OpenCV and FAISS on one thread, as the workers
         mts = []
         names = [n for n in base.names if base.images[n].std() > 10][:12]
         for a in range(len(images)):
@@ -132,7 +133,7 @@ def bench_extract_match(ws: Path) -> None:
                 t = time.perf_counter()
                 match_pair(feats[a], feats[b], size, size)
                 mts.append((time.perf_counter() - t) * 1e3)
-        build_graph._restore_threads(before)
+        restore_threads(before)
         npts = np.median([len(f) for f in feats])
         out(f"| {kind} | {npts:.0f} | {stats(ts)} | {stats(mts)} |")
     out()

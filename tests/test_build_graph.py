@@ -17,10 +17,13 @@ import h5py
 import numpy as np
 import pytest
 from typer.testing import CliRunner
+from workspace_fixtures import artefact_content as _content
+from workspace_fixtures import assert_same_content as _assert_same
+from workspace_fixtures import small_config as _small_config
 
 from vismem.base import read_base
 from vismem.cli.main import app
-from vismem.config import Config, load_config
+from vismem.config import load_config
 from vismem.features import read_features
 from vismem.sim.camera import (
     clip_convex,
@@ -57,49 +60,6 @@ def paper_ws(tmp_path_factory):
     capture_base.run_simulated(cfg, ws)
     build_graph.run(cfg, ws)
     return ws
-
-
-def _small_config(**graph) -> Config:
-    """Twelve base views over the left column and the bottom-left corner of the U."""
-    cfg = load_config(PAPER)
-    cfg = cfg.replace("base", replace(cfg.base, x_range_m=(-0.26, -0.02), y_range_m=(-0.16, 0.0)))
-    return cfg.replace("graph", replace(cfg.graph, **graph)) if graph else cfg
-
-
-def _content(path: Path) -> dict:
-    """Every dataset and attribute of an HDF5 file, except what depends on the run: the
-    creation time, the input files' hashes (they hold their own creation times) and the
-    ``timing`` group."""
-    out = {}
-    with h5py.File(path) as f:
-        for k, v in f.attrs.items():
-            if k not in ("created", "inputs_sha256"):
-                out[f"@{k}"] = v
-
-        def visit(name, obj):
-            if name.startswith("timing"):
-                return
-            for k, v in obj.attrs.items():
-                out[f"{name}@{k}"] = v
-            if isinstance(obj, h5py.Dataset):
-                out[name] = obj[()]
-
-        f.visititems(visit)
-    return out
-
-
-def _assert_same(a: dict, b: dict) -> None:
-    assert a.keys() == b.keys()
-    for k in a:
-        va, vb = a[k], b[k]
-        if isinstance(va, np.ndarray):
-            assert va.dtype == vb.dtype and va.shape == vb.shape, k
-            if va.dtype == object:  # strings
-                assert va.tolist() == vb.tolist(), k
-            else:
-                assert va.tobytes() == vb.tobytes(), k  # bit-identical, NaNs included
-        else:
-            assert va == vb, k
 
 
 # --- the simulated paper base ------------------------------------------------------------

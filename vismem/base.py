@@ -27,12 +27,16 @@ class ImageBase:
     #: name → w_T_c: ground truth, for evaluation only (never for control or planning)
     ground_truth_w_T_c: dict[str, np.ndarray] = field(default_factory=dict)
     skipped: list[str] = field(default_factory=list)
+    #: name → (width, height), when the images were not read (``read_base(images=False)``)
+    sizes: dict[str, tuple[int, int]] = field(default_factory=dict)
 
     def grey(self, name: str) -> np.ndarray:
         return to_grey_u8(self.images[name])
 
     def size(self, name: str) -> tuple[int, int]:
         """(width, height) in pixels."""
+        if name not in self.images:
+            return self.sizes[name]
         h, w = self.images[name].shape[:2]
         return int(w), int(h)
 
@@ -59,23 +63,35 @@ def write_base(f, base: ImageBase) -> None:
             gt.create_group(name).create_dataset("w_T_c", data=base.ground_truth_w_T_c[name])
 
 
-def read_base(path: Path) -> ImageBase:
+def read_base(path: Path, images: bool = True) -> ImageBase:
+    """``base.h5`` in memory; ``images=False`` reads everything but the pixels (a large base's
+    images are then read one at a time with :func:`read_base_image`)."""
     with open_artefact(path, SCHEMA) as f:
         names = read_str_list(f, "names")
-        images = {n: f["images"][n]["image"][()] for n in names}
+        sizes = {
+            n: (int(f["images"][n].attrs["width"]), int(f["images"][n].attrs["height"]))
+            for n in names
+        }
+        pixels = {n: f["images"][n]["image"][()] for n in names} if images else {}
         K = {n: f["images"][n]["K"][()] for n in names}
         gt = {}
         if "ground_truth" in f:
             gt = {n: f["ground_truth"][n]["w_T_c"][()] for n in names}
         return ImageBase(
             names=names,
-            images=images,
+            images=pixels,
             K=K,
             kind=str(f.attrs["kind"]),
             scene_yaml=str(f.attrs.get("scene_yaml", "")),
             ground_truth_w_T_c=gt,
             skipped=read_str_list(f, "skipped"),
+            sizes=sizes,
         )
+
+
+def read_base_image(f, name: str) -> np.ndarray:
+    """The pixels of one image of the open ``base.h5`` ``f``."""
+    return f["images"][name]["image"][()]
 
 
 def read_scene_yaml(path: Path) -> str:

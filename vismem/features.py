@@ -444,6 +444,15 @@ FEATURES_SCHEMA = "vismem.features"
 
 def write_features(f, names: list[str], feats: dict[str, Features], cfg: FeatureConfig) -> None:
     """Write the features of every image into the open ``vismem.features`` artefact ``f``."""
+    images = begin_features(f, names, cfg)
+    for name in names:
+        write_image_features(images, name, feats[name], cfg)
+
+
+def begin_features(f, names: list[str], cfg: FeatureConfig):
+    """The header of a ``vismem.features`` artefact; returns the group that
+    :func:`write_image_features` fills image by image (so that a base's features need not
+    all be in memory at once)."""
     from vismem.artefacts import write_str_list
 
     d, dtype = descriptor_shape(cfg)
@@ -451,39 +460,94 @@ def write_features(f, names: list[str], feats: dict[str, Features], cfg: Feature
     f.attrs["descriptor_dim"] = d
     f.attrs["descriptor_dtype"] = str(dtype)
     write_str_list(f, "names", names)
-    images = f.create_group("images")
-    for name in names:
-        ft = feats[name]
-        g = images.create_group(name)
-        g.attrs["width"], g.attrs["height"] = int(ft.image_size[0]), int(ft.image_size[1])
-        g.create_dataset("keypoints_uv", data=ft.keypoints_uv.astype(np.float32))
-        g.create_dataset("descriptors", data=ft.descriptors.astype(dtype))
-        g.create_dataset("scales", data=ft.scales.astype(np.float32))
-        g.create_dataset("orientations", data=ft.orientations.astype(np.float32))
-        g.create_dataset("responses", data=ft.responses.astype(np.float32))
+    return f.create_group("images")
+
+
+def write_image_features(images, name: str, ft: Features, cfg: FeatureConfig) -> None:
+    _, dtype = descriptor_shape(cfg)
+    g = images.create_group(name)
+    g.attrs["width"], g.attrs["height"] = int(ft.image_size[0]), int(ft.image_size[1])
+    g.create_dataset("keypoints_uv", data=ft.keypoints_uv.astype(np.float32))
+    g.create_dataset("descriptors", data=ft.descriptors.astype(dtype))
+    g.create_dataset("scales", data=ft.scales.astype(np.float32))
+    g.create_dataset("orientations", data=ft.orientations.astype(np.float32))
+    g.create_dataset("responses", data=ft.responses.astype(np.float32))
+
+
+def _read_image_features(f, name: str) -> Features:
+    g = f["images"][name]
+    return Features(
+        keypoints_uv=g["keypoints_uv"][()],
+        descriptors=g["descriptors"][()],
+        scales=g["scales"][()],
+        orientations=g["orientations"][()],
+        responses=g["responses"][()],
+        kind=str(f.attrs["kind"]),
+        image_size=(int(g.attrs["width"]), int(g.attrs["height"])),
+    )
+
+
+def _stored_config(f) -> FeatureConfig:
+    import yaml
+
+    from vismem.options import from_mapping
+
+    plain = yaml.safe_load(str(f.attrs["config_yaml"]) or "{}") or {}
+    return from_mapping(FeatureConfig, plain.get("features", {}), "features")
 
 
 def read_features(path) -> tuple[list[str], dict[str, Features], FeatureConfig]:
     """Names, per-image :class:`Features` and the :class:`FeatureConfig` of ``features.h5``."""
-    import yaml
-
     from vismem.artefacts import open_artefact, read_str_list
-    from vismem.options import from_mapping
 
     with open_artefact(path, FEATURES_SCHEMA) as f:
         names = read_str_list(f, "names")
-        plain = yaml.safe_load(str(f.attrs["config_yaml"]) or "{}") or {}
-        cfg = from_mapping(FeatureConfig, plain.get("features", {}), "features")
-        feats = {}
-        for name in names:
-            g = f["images"][name]
-            feats[name] = Features(
-                keypoints_uv=g["keypoints_uv"][()],
-                descriptors=g["descriptors"][()],
-                scales=g["scales"][()],
-                orientations=g["orientations"][()],
-                responses=g["responses"][()],
-                kind=str(f.attrs["kind"]),
-                image_size=(int(g.attrs["width"]), int(g.attrs["height"])),
-            )
+        cfg = _stored_config(f)
+        feats = {name: _read_image_features(f, name) for name in names}
     return names, feats, cfg
+
+
+class FeatureReader:
+    """``features.h5`` read image by image, for bases whose features do not all fit in
+    memory: the ``cache`` images read last are kept. Use as a context manager (or
+    :meth:`close`)."""
+
+    def __init__(self, path, cache: int = 64):
+        import collections
+
+        from vismem.artefacts import open_artefact, read_str_list
+
+        self.path = path
+        self._f = open_artefact(path, FEATURES_SCHEMA)
+        self.names = read_str_list(self._f, "names")
+        self.cfg = _stored_config(self._f)
+        self._cache: collections.OrderedDict[str, Features] = collections.OrderedDict()
+        self._size = cache
+
+    def __getitem__(self, name: str) -> Features:
+        ft = self._cache.get(name)
+        if ft is None:
+            ft = _read_image_features(self._f, name)
+            self._cache[name] = ft
+            if len(self._cache) > self._size:
+                self._cache.popitem(last=False)
+        else:
+            self._cache.move_to_end(name)
+        return ft
+
+    def descriptors(self, name: str, m: int | None = None) -> np.ndarray:
+        """The ``m`` strongest descriptors of ``name`` (all when None), read alone."""
+        d = self._f["images"][name]["descriptors"]
+        return d[()] if m is None else d[:m]
+
+    def close(self) -> None:
+        if self._f is not None:
+            self._f.close()
+            self._f = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+        return False

@@ -25,6 +25,22 @@ def command(
             min=1,
         ),
     ] = None,
+    executor: Annotated[
+        str | None,
+        typer.Option(
+            "--executor",
+            help="Where extraction and matching run: local (this machine, --jobs processes) or "
+            "dask (a dask.distributed cluster; config graph.executor).",
+        ),
+    ] = None,
+    scheduler: Annotated[
+        str | None,
+        typer.Option(
+            "--scheduler",
+            help="With --executor dask: the scheduler's address, tcp://HOST:PORT (without it, "
+            "a cluster of --jobs processes is started on this machine for the run).",
+        ),
+    ] = None,
     pairs: Annotated[
         str | None,
         typer.Option(
@@ -46,6 +62,17 @@ def command(
     g = cfg.graph
     if jobs is not None:
         g = replace(g, jobs=jobs)
+    if executor is not None:
+        if executor not in ("local", "dask"):
+            raise BadInput(f"--executor {executor}: expected local or dask.")
+        g = replace(g, executor=executor)
+    if scheduler is not None:
+        g = replace(g, scheduler=scheduler)
+    if g.scheduler and g.executor != "dask":
+        raise BadInput(
+            f"--scheduler {g.scheduler} goes with --executor dask (the local executor runs on "
+            "this machine)."
+        )
     if pairs is not None:
         modes = ("auto", "exhaustive", "retrieval", "sequential")
         if pairs not in modes:

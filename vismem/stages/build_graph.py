@@ -10,9 +10,13 @@ matching passes the edge rule (:mod:`vismem.matching`), weighted by
 Euclidean homography ``i_H_j = K_i⁻¹ i_G_j K_j`` and its inlier
 correspondences; and the statistics of every tested pair.
 
-Matching runs in ``jobs`` processes; every pair's result depends only on the two
-images and a seed derived from the pair, so ``graph.h5`` is the same for any
-number of jobs (apart from the ``timing`` group and the creation time). Verified
+Extraction and matching run on an executor (:mod:`vismem.executors`): ``jobs``
+processes of this machine, or the workers of a Dask cluster; every image's features
+depend only on the image, every pair's result only on the two images and a seed
+derived from the pair, so ``features.h5`` and ``graph.h5`` are the same for any
+executor and number of workers (apart from the ``timing`` group and the creation
+time). Features are written as they come back and read image by image, so a base's
+features never need to fit in memory at once. Verified
 pairs are checkpointed in ``graph.partial/`` in the workspace, chunk by chunk
 (each chunk written to a temporary file and renamed), so an interrupted run
 (Ctrl-C, ``kill -9``) resumes without redoing them; the folder is removed once
@@ -24,7 +28,6 @@ from __future__ import annotations
 import contextlib
 import hashlib
 import json
-import multiprocessing
 import os
 import shutil
 import time
@@ -85,6 +88,14 @@ class GraphConfig:
         1, doc="processes for extraction and matching (the artefact is the same for any number)",
         min=1,
     )  # fmt: skip
+    executor: Literal["local", "dask"] = option(
+        "local",
+        doc="where extraction and matching run: local (this machine, `jobs` processes) or dask "
+        "(a dask.distributed cluster at `scheduler`, or one of `jobs` processes started here)",
+    )
+    scheduler: str = option(
+        "", doc="dask: the scheduler's address, tcp://HOST:PORT (empty: a cluster on this machine)"
+    )
     checkpoint_pairs: int = option(
         100, doc="verified pairs per checkpoint chunk of an interrupted run", min=1
     )
@@ -180,8 +191,9 @@ def read_graph(path: Path) -> ImageGraph:
 # --- pair selection ----------------------------------------------------------------------
 
 
-def select_pairs(names: list[str], feats: dict, config) -> tuple[np.ndarray, str]:
-    """(P, 2) int pairs i < j to match, sorted, and the mode used."""
+def select_pairs(names: list[str], feats, config) -> tuple[np.ndarray, str]:
+    """(P, 2) int pairs i < j to match, sorted, and the mode used. ``feats``: a
+    :class:`~vismem.features.FeatureReader` of features.h5, or name → Features."""
     g: GraphConfig = config.graph
     n = len(names)
     mode = g.pairs
@@ -199,12 +211,21 @@ def select_pairs(names: list[str], feats: dict, config) -> tuple[np.ndarray, str
 
     m = g.retrieval_descriptors
     cfg = replace(config.index, kind=g.retrieval_index, ivf_nprobe=g.retrieval_nprobe, ivf_nlist=0)
-    index = VoteIndex.build([feats[nm].descriptors[:m] for nm in names], names, cfg)
+    if hasattr(feats, "descriptors"):  # a FeatureReader: read only the descriptors used
+
+        def head(nm):
+            return feats.descriptors(nm, m)
+    else:
+
+        def head(nm):
+            return feats[nm].descriptors[:m]
+
+    index = VoteIndex.build([head(nm) for nm in names], names, cfg)
     chosen = set()
     b = bar("retrieve pairs", total=n)
     try:
         for i, nm in enumerate(names):
-            ranked = [k for k, _ in index.query(feats[nm].descriptors[:m]) if k != i]
+            ranked = [k for k, _ in index.query(head(nm)) if k != i]
             for k in ranked[: g.top_k]:
                 chosen.add((min(i, k), max(i, k)))
             b.update()
@@ -218,53 +239,16 @@ def pair_seed(seed: int, i: int, j: int) -> int:
     return (seed * 1_000_003 + i * 65_537 + j) % 2_147_483_647
 
 
-# --- worker processes --------------------------------------------------------------------
+# --- the tasks (run by an executor: vismem.executors) -------------------------------------
 
 _WORKER: dict = {}
 
 
-def _single_thread() -> tuple[int, int]:
-    """One thread for OpenCV and FAISS: parallelism comes from processes, and results then
-    cannot depend on the thread count."""
-    import cv2
-    import faiss
-
-    before = (cv2.getNumThreads(), faiss.omp_get_max_threads())
-    cv2.setNumThreads(1)
-    faiss.omp_set_num_threads(1)
-    return before
-
-
-def _restore_threads(before: tuple[int, int]) -> None:
-    import cv2
-    import faiss
-
-    cv2.setNumThreads(before[0])
-    faiss.omp_set_num_threads(before[1])
-
-
-def _extract_task(args):
-    from vismem.features import extract
-    from vismem.imageio import to_grey_u8
-
-    base_path, name, fcfg = args
-    import h5py
-
-    with h5py.File(base_path, "r") as f:
-        image = f["images"][name]["image"][()]
-    return name, extract(to_grey_u8(image), fcfg)
-
-
-def _match_task(args):
-    from vismem.features import read_features
+def verify_pair(fa, fb, i: int, j: int, mcfg, seed: int) -> tuple:
+    """Match and verify the pair (i, j): (i, j, i_G_j or NaNs, inlier indices, tentative,
+    accepted, reason, seconds), the record of one tested pair."""
     from vismem.matching import match_pair
 
-    features_path, i, j, mcfg, seed = args
-    if _WORKER.get("features_path") != features_path:
-        names, feats, _ = read_features(features_path)
-        _WORKER.update(features_path=features_path, names=names, feats=feats)
-    names, feats = _WORKER["names"], _WORKER["feats"]
-    fa, fb = feats[names[i]], feats[names[j]]
     pm = match_pair(fa, fb, fa.image_size, fb.image_size, mcfg, seed)
     G = np.full((3, 3), np.nan) if pm.a_G_b is None else np.asarray(pm.a_G_b, np.float64)
     return (
@@ -279,55 +263,85 @@ def _match_task(args):
     )
 
 
-def _worker_init() -> None:
-    import signal
+def _extract_task(args):
+    """(base.h5 path, name, features config): a worker of this machine reads the image."""
+    import h5py
 
-    # Ctrl-C reaches the whole process group: only the parent handles it (it terminates
-    # the pool and keeps the checkpoint); workers would only print tracebacks
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    _single_thread()
+    from vismem.base import read_base_image
+
+    base_path, name, fcfg = args
+    with h5py.File(base_path, "r") as f:
+        image = read_base_image(f, name)
+    return _extract_image_task((name, image, fcfg))
 
 
-class _Runner:
-    """Maps a task function over tasks, in order, in this process (``jobs`` = 1) or in a pool
-    of spawned processes, created on first use and shared by every phase."""
+def _extract_image_task(args):
+    """(name, pixels, features config): the task that carries its image (a cluster)."""
+    from vismem.features import extract
+    from vismem.imageio import to_grey_u8
 
-    def __init__(self, jobs: int):
-        self.jobs = jobs
-        self.pool = None
+    name, image, fcfg = args
+    return name, extract(to_grey_u8(image), fcfg)
 
-    def __enter__(self):
-        return self
 
-    def map(self, fn, tasks, *, single_thread: bool = False, chunksize: int = 4):
-        """``single_thread``: run this process's OpenCV/FAISS on one thread meanwhile (the
-        workers always are), so that no result can depend on the thread count."""
-        if self.jobs <= 1 or len(tasks) <= 1:
-            before = _single_thread() if single_thread else None
-            try:
-                yield from map(fn, tasks)
-            finally:
-                if before is not None:
-                    _restore_threads(before)
-            return
-        self.start()
-        yield from self.pool.imap(fn, tasks, chunksize=chunksize)
+def _match_task(args):
+    """(features.h5 path, i, j, matching config, seed): a worker of this machine reads the two
+    images' features (the ones it read last are kept)."""
+    from vismem.features import FeatureReader
 
-    def start(self) -> None:
-        """Spawn the pool now (``jobs`` > 1)."""
-        if self.jobs > 1 and self.pool is None:
-            # spawn, not fork: FAISS's OpenMP runtime does not survive a fork
-            ctx = multiprocessing.get_context("spawn")
-            self.pool = ctx.Pool(self.jobs, initializer=_worker_init)
+    features_path, i, j, mcfg, seed = args
+    reader = _WORKER.get("features")
+    if reader is None or reader.path != features_path:
+        if reader is not None:
+            reader.close()
+        reader = _WORKER["features"] = FeatureReader(features_path, cache=256)
+    names = reader.names
+    return verify_pair(reader[names[i]], reader[names[j]], i, j, mcfg, seed)
 
-    def __exit__(self, *exc):
-        if self.pool is not None:
-            if exc[0] is None:
-                self.pool.close()
-            else:
-                self.pool.terminate()
-            self.pool.join()
-        return False
+
+def _match_chunk_task(args):
+    """(pairs with seeds, {image index: Features}, matching config): pairs verified on a
+    cluster, with the features they need (Dask hands over the data of the futures)."""
+    pairs, feats, mcfg = args
+    return [verify_pair(feats[i], feats[j], i, j, mcfg, seed) for i, j, seed in pairs]
+
+
+def _extracted(executor, base_path: Path, names: list[str], fcfg):
+    """(name, Features) of every image, in name order, from ``executor``'s workers."""
+    if executor.shares_files:
+        tasks = [(str(base_path), nm, fcfg) for nm in names]
+        yield from executor.map(_extract_task, tasks)
+        return
+    import h5py
+
+    from vismem.base import read_base_image
+
+    with h5py.File(base_path, "r") as f:
+        # read lazily: the executor takes a window of tasks at a time
+        tasks = ((nm, read_base_image(f, nm), fcfg) for nm in names)
+        yield from executor.map(_extract_image_task, tasks)
+
+
+def _verified(executor, features_path: Path, reader, todo: list, mcfg, seed: int, chunk: int):
+    """The record of every pair of ``todo``, in order, from ``executor``'s workers."""
+    if executor.shares_files:
+        tasks = [(str(features_path), i, j, mcfg, pair_seed(seed, i, j)) for i, j in todo]
+        yield from executor.map(_match_task, tasks, single_thread=True, chunksize=4)
+        return
+    # each image's features go to the cluster once; a task names the ones it needs
+    used = sorted({k for p in todo for k in p})
+    futures = {}
+    for s in range(0, len(used), 64):  # a few images in this process's memory at a time
+        batch = used[s : s + 64]
+        sent = executor.scatter([reader[reader.names[k]] for k in batch])
+        futures.update(zip(batch, sent, strict=True))
+    chunks = [todo[s : s + chunk] for s in range(0, len(todo), chunk)]
+    tasks = (
+        ([(i, j, pair_seed(seed, i, j)) for i, j in c], {k: futures[k] for p in c for k in p}, mcfg)
+        for c in chunks
+    )
+    for results in executor.map(_match_chunk_task, tasks):
+        yield from results
 
 
 # --- the checkpoint of an interrupted run ------------------------------------------------
@@ -447,7 +461,7 @@ def _graph_config_yaml(config) -> str:
     """The resolved config stored in graph.h5: everything that changes its content (the
     number of jobs and the checkpoint size do not; jobs is recorded under ``timing``)."""
     plain = yaml.safe_load(config.to_yaml(["features", "matching", "graph", "index"]))
-    for runtime_only in ("jobs", "checkpoint_pairs"):
+    for runtime_only in ("jobs", "checkpoint_pairs", "executor", "scheduler"):
         plain["graph"].pop(runtime_only, None)
     return yaml.safe_dump(plain, sort_keys=False, default_flow_style=None)
 
@@ -464,7 +478,13 @@ def run(
 ) -> Path:
     """Build ``features.h5`` and ``graph.h5`` in ``workspace``; returns the graph's path."""
     from vismem.base import read_base
-    from vismem.features import FEATURES_SCHEMA, read_features, write_features
+    from vismem.executors import make_executor
+    from vismem.features import (
+        FEATURES_SCHEMA,
+        FeatureReader,
+        begin_features,
+        write_image_features,
+    )
     from vismem.matching import check_homography  # noqa: F401  (import errors early)
 
     t0 = time.perf_counter()
@@ -475,78 +495,77 @@ def run(
             f"{ws.base} does not exist. Make the base first with `vismem capture-base -w "
             f"{ws.root} --config CONFIG` (or --images DIR), or pass --images DIR here."
         )
-    jobs = config.graph.jobs
-    runner = _Runner(jobs)
-    runner.start()  # the workers start up while the base is read
+    g: GraphConfig = config.graph
+    jobs = g.jobs
+    executor = make_executor(g.executor, jobs, g.scheduler or None)
     try:
+        executor.start()  # the workers start up while the base is read
         if images_dir is not None:
             _ingest(ws, Path(images_dir), intrinsics=intrinsics, fov_deg=fov_deg, skip_bad=skip_bad)
-        base = read_base(ws.base)
+        base = read_base(ws.base, images=False)
         base_sha = file_sha256(ws.base)
         names = base.names
     except BaseException as e:
-        runner.__exit__(type(e), e, e.__traceback__)
+        executor.__exit__(type(e), e, e.__traceback__)
         raise
 
-    with runner:
-        # 1. features
+    with executor:
+        # 1. features, written as they come back (never all in memory)
         fyaml = config.to_yaml(["features"])
         if not overwrite and _features_current(ws.features, base_sha, fyaml):
             logger.info("%s is up to date: reused", ws.features)
         else:
             check_writable(ws.features, overwrite)
-            feats = {}
-            tasks = [(str(ws.base), nm, config.features) for nm in names]
             b = bar("extract features", total=len(names))
             try:
-                for name, ft in runner.map(_extract_task, tasks, chunksize=1):
-                    feats[name] = ft
+                with write_artefact(
+                    ws.features,
+                    FEATURES_SCHEMA,
+                    config_yaml=fyaml,
+                    inputs={"base": ws.base},
+                    overwrite=True,
+                ) as f:
+                    images = begin_features(f, names, config.features)
+                    for name, ft in _extracted(executor, ws.base, names, config.features):
+                        if len(ft) == 0:
+                            logger.warning(
+                                "image %s has no interest point (blank or textureless?): it "
+                                "stays an isolated node of the graph",
+                                name,
+                            )
+                        write_image_features(images, name, ft, config.features)
+                        b.update()
+            finally:
+                b.close()
+        with FeatureReader(ws.features) as reader:
+            if reader.names != names:
+                raise BadInput(
+                    f"{ws.features} does not list the images of {ws.base}; pass --overwrite."
+                )
+
+            # 2. pairs
+            pairs, mode = select_pairs(names, reader, config)
+            gyaml = _graph_config_yaml(config)
+            key = text_sha256(
+                "\n".join(
+                    [__version__, base_sha, gyaml, hashlib.sha256(pairs.tobytes()).hexdigest()]
+                )
+            )
+            ckpt = _Checkpoint(ws.root / "graph.partial", key)
+            todo = [(int(i), int(j)) for i, j in pairs if (int(i), int(j)) not in ckpt.done]
+            b = bar("match pairs", total=len(pairs))
+            b.update(len(pairs) - len(todo))
+            try:
+                verified = _verified(
+                    executor, ws.features, reader, todo, config.matching, g.seed, chunk=8
+                )
+                for res in verified:
+                    ckpt.add(res, g.checkpoint_pairs)
                     b.update()
             finally:
                 b.close()
-            for nm in names:
-                if len(feats[nm]) == 0:
-                    logger.warning(
-                        "image %s has no interest point (blank or textureless?): it stays an "
-                        "isolated node of the graph",
-                        nm,
-                    )
-            with write_artefact(
-                ws.features,
-                FEATURES_SCHEMA,
-                config_yaml=fyaml,
-                inputs={"base": ws.base},
-                overwrite=True,
-            ) as f:
-                write_features(f, names, feats, config.features)
-        names_f, feats, _ = read_features(ws.features)
-        if names_f != names:
-            raise BadInput(
-                f"{ws.features} does not list the images of {ws.base}; pass --overwrite."
-            )
-
-        # 2. pairs
-        pairs, mode = select_pairs(names, feats, config)
-        gyaml = _graph_config_yaml(config)
-        key = text_sha256(
-            "\n".join([__version__, base_sha, gyaml, hashlib.sha256(pairs.tobytes()).hexdigest()])
-        )
-        ckpt = _Checkpoint(ws.root / "graph.partial", key)
-        todo = [(int(i), int(j)) for i, j in pairs if (int(i), int(j)) not in ckpt.done]
-        mcfg = config.matching
-        tasks = [
-            (str(ws.features), i, j, mcfg, pair_seed(config.graph.seed, i, j)) for i, j in todo
-        ]
-        b = bar("match pairs", total=len(pairs))
-        b.update(len(pairs) - len(todo))
-        try:
-            for res in runner.map(_match_task, tasks, single_thread=True, chunksize=4):
-                ckpt.add(res, config.graph.checkpoint_pairs)
-                b.update()
-        finally:
-            b.close()
-            with contextlib.suppress(Exception):
-                ckpt.flush()
+                with contextlib.suppress(Exception):
+                    ckpt.flush()
     results = [ckpt.done[(int(i), int(j))] for i, j in pairs]
 
     # 3. graph.h5
@@ -625,6 +644,7 @@ def _write_graph(f, base, names, results, mode, config, jobs, seconds) -> None:
     # the only content that depends on the machine and the run
     t = f.create_group("timing")
     t.attrs["jobs"] = jobs
+    t.attrs["executor"] = config.graph.executor
     t.attrs["seconds"] = seconds
     t.create_dataset("pair_seconds", data=np.array([r[7] for r in results], np.float64))
 
