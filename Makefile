@@ -41,7 +41,7 @@ $(BENCH_STAMP): $(STAMP) pyproject.toml
 	touch $(BENCH_STAMP)
 
 bench: $(BENCH_STAMP)
-	$(BIN)/python benchmarks/run_all.py
+	$(BIN)/python benchmarks/run_all.py $(ARGS)
 
 # experiment A's sensitivity study; regenerates the tables of docs/EXPERIMENT-A.md
 study-a: $(STAMP)

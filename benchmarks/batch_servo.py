@@ -3,7 +3,8 @@ paper's visibility potential through the whole pipeline, and the robustness stud
 
 Run: ``.venv/bin/python benchmarks/batch_servo.py [--n 20] [--seed 0] [--robot ur5]
 [--robust-robot ur5|free] [--variants base,noise,K+10,d*2,occluder] [--crossing-n 20]
-[--jobs 1|2] [--out docs/BENCHMARKS-servo-batch.md]`` (about 12 minutes on 2 cores).
+[--jobs N] [--executor local|dask [--scheduler tcp://HOST:PORT]]
+[--out docs/BENCHMARKS-servo-batch.md]`` (about 12 minutes on 2 cores).
 
 The image base of ``configs/paper.yaml`` is built once (capture-base, build-graph, index)
 in a temporary workspace. Each task is drawn from its own seed: two views 0.28–0.32 m above
@@ -24,9 +25,10 @@ for each variant:
 A supplementary batch (``--crossing-n``, all variants by default) keeps only tasks whose
 straight line crosses the bare plane, as the paper's task does.
 
-Prints a markdown report and writes it to ``--out``. With ``--jobs 2`` candidate tasks are
-processed by two processes in seed order and the first ``n`` accepted are kept, so the
-tasks and the runs' outcomes are those of ``--jobs 1`` (each run is seeded; step times
+Prints a markdown report and writes it to ``--out``. With ``--jobs N`` candidate tasks are
+processed by N processes (``--executor local``) or by the workers of a Dask cluster
+(``--executor dask``, :mod:`vismem.executors`) in seed order and the first ``n`` accepted are
+kept, so the tasks and the runs' outcomes are those of ``--jobs 1`` (each run is seeded; step times
 differ since the processes share the machine).
 """
 
@@ -720,7 +722,13 @@ def main() -> None:
                     "plane (0: none)")  # fmt: skip
     ap.add_argument("--crossing-variants", default=",".join(VARIANTS),
                     help="variants run on the crossing batch")  # fmt: skip
-    ap.add_argument("--jobs", type=int, choices=[1, 2], default=1)
+    ap.add_argument("--jobs", type=int, default=1,
+                    help="worker processes (local), or of the cluster started here (dask)")
+    ap.add_argument("--executor", choices=["local", "dask"], default="local",
+                    help="where the tasks run (vismem.executors); results are the same")
+    ap.add_argument("--scheduler", default=None,
+                    help="dask: the scheduler's address tcp://HOST:PORT (the workers must see "
+                    "--workspace: a shared filesystem)")  # fmt: skip
     ap.add_argument("--workspace", type=Path, help="reuse/keep this workspace (default: temp)")
     ap.add_argument("--out", type=Path, default=ROOT / "docs" / "BENCHMARKS-servo-batch.md",
                     help="markdown file to write ('-': print only)")  # fmt: skip
@@ -776,22 +784,21 @@ def main() -> None:
         init = (
             ws, {B.name: (B.rules, B.variants) for B in batches}, args.robust_robot, args.robot
         )  # fmt: skip
-        pool = None
-        if args.jobs > 1:
-            import multiprocessing
+        from vismem.executors import make_executor
 
-            # spawn: FAISS/OpenMP and pybullet do not survive a fork
-            pool = multiprocessing.get_context("spawn").Pool(
-                args.jobs, initializer=_setup, initargs=init
-            )
-        else:
-            _setup(*init)
-        try:
-            for B in batches:
+        for B in batches:
+            # one executor per batch: it is stopped (queued candidates dropped) once the
+            # batch has its n accepted tasks
+            ex = make_executor(args.executor, args.jobs, args.scheduler, _setup, init)
+            try:
+                if args.executor == "dask":
+                    ex.start()
+                    # the workers import this module by name (tasks and rules pickle by
+                    # reference to it)
+                    ex.client.upload_file(str(Path(__file__).resolve()))
                 items = ((B.name, B.first_seed + k) for k in range(500))
                 # in seed order either way: the first n accepted are the same tasks
-                results = pool.imap(process_seed, items) if pool else map(process_seed, items)
-                for r in results:
+                for r in ex.map(process_seed, items):
                     if r["status"] == "accepted":
                         B.accepted.append(r)
                         oks = " ".join(
@@ -804,18 +811,8 @@ def main() -> None:
                         _log(f"{B.name} seed {r['seed']} redrawn: {r['why']}")
                     if len(B.accepted) == B.n:
                         break
-                if pool:
-                    # drop the candidates already queued beyond the n-th accepted
-                    pool.terminate()
-                    pool.join()
-                    if B is not batches[-1]:
-                        pool = multiprocessing.get_context("spawn").Pool(
-                            args.jobs, initializer=_setup, initargs=init
-                        )
-        finally:
-            if pool:
-                pool.terminate()
-                pool.join()
+            finally:
+                ex.close(wait=False)
     info["load_end"] = os.getloadavg()
     wall_s = time.perf_counter() - t_start
     if args.raw:
@@ -833,4 +830,9 @@ def _emit(text: str, out: Path) -> None:
 
 
 if __name__ == "__main__":
-    main()
+    # run as the module `batch_servo`, not `__main__`, so that its functions and task rules
+    # pickle by reference to a module the workers can import (spawned or Dask)
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    import batch_servo
+
+    batch_servo.main()

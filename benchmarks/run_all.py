@@ -1,28 +1,57 @@
-"""Run every benchmark in turn (``make bench``); each writes its own figures file in docs/.
+"""Run the benchmarks in turn (``make bench``); each writes its figures file in docs/, the
+issue-13 ones also their section of benchmarks/results.json, whose targets are then
+summarised in docs/BENCHMARKS.md.
 
-The figures are machine- and load-dependent: run on a quiet machine, and compare
-as ratios within one run.
+``make bench`` (no flag) is the bounded run, about 30 minutes on 2 quiet cores: the
+quick graph/index figures, the COLMAP comparison, scaling at 100 and 400 images, retrieval
+at 10⁵ and 10⁶ descriptors. ``make bench ARGS=--full`` adds the 1600-image scaling run
+with its edge check, retrieval at 10⁷, the full graph/index run and the servo batch (about
+1.5–2 hours more); ``--big`` also the 6400-image base (retrieval only). The figures are
+machine- and load-dependent: run on a quiet machine, and compare as ratios within one run.
 """
 
 from __future__ import annotations
 
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
-SCRIPTS = ["bench_sim.py", "bench_servo.py", "bench_graph_index.py", "batch_servo.py"]
+
+
+def plan(full: bool, big: bool) -> list[list[str]]:
+    runs = [
+        ["bench_sim.py"],
+        ["bench_servo.py"],
+        ["bench_graph_index.py"] if full else ["bench_graph_index.py", "--quick"],
+        ["bench_colmap.py", "--repeats", "5" if full else "3"],
+        ["bench_scale.py", "--sizes", "100,400,1600" if full else "100,400"]
+        + (["--big"] if big else []),
+        ["bench_retrieval.py", "--sizes", "1e5,1e6,1e7" if full else "1e5,1e6"],
+    ]
+    if full:
+        runs.append(["batch_servo.py"])
+    return runs
 
 
 def main() -> int:
+    args = sys.argv[1:]
+    full, big = "--full" in args or "--big" in args, "--big" in args
     failed = []
-    for name in SCRIPTS:
-        script = HERE / name
-        if not script.exists():
+    for script, *extra in plan(full, big):
+        path = HERE / script
+        if not path.exists():
             continue
-        print(f"== {name}", flush=True)
-        if subprocess.run([sys.executable, str(script), *sys.argv[1:]]).returncode != 0:
-            failed.append(name)
+        print(f"== {script} {' '.join(extra)}", flush=True)
+        t = time.perf_counter()
+        if subprocess.run([sys.executable, str(path), *extra]).returncode != 0:
+            failed.append(script)
+        print(f"== {script}: {time.perf_counter() - t:.0f} s", flush=True)
+    sys.path.insert(0, str(HERE))
+    import results
+
+    results.update_summary()
     if failed:
         print(f"failed: {', '.join(failed)}", file=sys.stderr)
     return 1 if failed else 0

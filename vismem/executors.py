@@ -76,7 +76,7 @@ class Executor:
         return self
 
     def __exit__(self, *exc):
-        self.close(failed=exc[0] is not None)
+        self.close(wait=exc[0] is None)
         return False
 
     def start(self) -> None:
@@ -85,8 +85,9 @@ class Executor:
     def map(self, fn: Callable, tasks: Iterable, *, single_thread: bool = False) -> Iterator:
         raise NotImplementedError
 
-    def close(self, failed: bool = False) -> None:
-        """Stop the workers this executor started (``failed``: without waiting for them)."""
+    def close(self, wait: bool = True) -> None:
+        """Stop the workers this executor started; ``wait=False``: now, dropping the tasks
+        still queued (after an error, or when the caller has all the results it wants)."""
 
 
 class LocalExecutor(Executor):
@@ -128,12 +129,12 @@ class LocalExecutor(Executor):
         self.start()
         yield from self.pool.imap(fn, tasks, chunksize=chunksize or self.chunksize)
 
-    def close(self, failed: bool = False) -> None:
+    def close(self, wait: bool = True) -> None:
         if self.pool is not None:
-            if failed:
-                self.pool.terminate()
-            else:
+            if wait:
                 self.pool.close()
+            else:
+                self.pool.terminate()
             self.pool.join()
             self.pool = None
 
@@ -248,7 +249,8 @@ class DaskExecutor(Executor):
             self.client.replicate(futs, n=2)
         return futs
 
-    def close(self, failed: bool = False) -> None:
+    def close(self, wait: bool = True) -> None:
+        del wait  # map() cancels the tasks it submitted and did not hand back
         if self._own_client and self.client is not None:
             self.client.close()
             self.client = None

@@ -535,6 +535,10 @@ class FeatureReader:
             self._cache.move_to_end(name)
         return ft
 
+    def count(self, name: str) -> int:
+        """Number of interest points of ``name`` (nothing read but the shape)."""
+        return int(self._f["images"][name]["descriptors"].shape[0])
+
     def descriptors(self, name: str, m: int | None = None) -> np.ndarray:
         """The ``m`` strongest descriptors of ``name`` (all when None), read alone."""
         d = self._f["images"][name]["descriptors"]

@@ -290,11 +290,14 @@ def _match_task(args):
     from vismem.features import FeatureReader
 
     features_path, i, j, mcfg, seed = args
-    reader = _WORKER.get("features")
-    if reader is None or reader.path != features_path:
-        if reader is not None:
-            reader.close()
-        reader = _WORKER["features"] = FeatureReader(features_path, cache=256)
+    st = os.stat(features_path)
+    # the file itself, not only its name: a rerun may have replaced it
+    key = (features_path, st.st_ino, st.st_mtime_ns)
+    if _WORKER.get("key") != key:
+        if _WORKER.get("features") is not None:
+            _WORKER["features"].close()
+        _WORKER.update(key=key, features=FeatureReader(features_path, cache=256))
+    reader = _WORKER["features"]
     names = reader.names
     return verify_pair(reader[names[i]], reader[names[j]], i, j, mcfg, seed)
 

@@ -25,7 +25,7 @@ from vismem.artefacts import (
     write_str_list,
 )
 from vismem.errors import BadInput
-from vismem.features import FeatureConfig, extract, read_features
+from vismem.features import FeatureConfig, FeatureReader, descriptor_shape, extract
 from vismem.log import logger
 from vismem.options import from_mapping, to_plain
 from vismem.retrieval import IndexConfig, VoteIndex
@@ -57,9 +57,8 @@ def run(config, workspace: Path, *, overwrite: bool = False) -> Path:
     """Build ``workspace/index.h5`` from ``features.h5``; returns its path."""
     ws = Workspace(workspace)
     check_writable(ws.index, overwrite)
-    names, feats, fcfg = read_features(ws.features)
     cfg: IndexConfig = config.index
-    index = VoteIndex.build([feats[n].descriptors for n in names], names, cfg)
+    index, names, fcfg = _vote_index(ws.features, cfg)
     config_yaml = yaml.safe_dump(
         {"features": to_plain(fcfg), "index": to_plain(cfg)},
         sort_keys=False,
@@ -85,6 +84,23 @@ def run(config, workspace: Path, *, overwrite: bool = False) -> Path:
             f.create_dataset(key, data=arr)
     logger.info("indexed %d descriptors of %d images into %s", len(index), len(names), ws.index)
     return ws.index
+
+
+def _vote_index(features: Path, cfg: IndexConfig) -> tuple[VoteIndex, list[str], FeatureConfig]:
+    """The vote index over every descriptor of ``features.h5``, read image by image into one
+    array (a base's descriptors are in memory once, not once per image and once together)."""
+    with FeatureReader(features) as reader:
+        names, fcfg = reader.names, reader.cfg
+        d, dtype = descriptor_shape(fcfg)
+        counts = [reader.count(n) for n in names]
+        X = np.empty((sum(counts), d), np.uint8 if dtype == np.uint8 else np.float32)
+        ids = np.repeat(np.arange(len(names), dtype=np.int32), counts)
+        at = 0
+        for n, c in zip(names, counts, strict=True):
+            X[at : at + c] = reader.descriptors(n)
+            at += c
+    arrays = {"descriptors": X, "image_ids": ids}
+    return VoteIndex.from_arrays(arrays, names, cfg), names, fcfg
 
 
 def open_index(path: Path) -> RetrievalIndex:

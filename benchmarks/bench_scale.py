@@ -1,0 +1,348 @@
+"""Scaling of build-graph and index with the number of base images (issue 13).
+
+Simulated bases of 100, 400, 1600 (and, with ``--big``, 6400) images: the tiled photo scene
+of ``bench_graph_index.py`` grown with the base (a larger plane, more photos, the same
+density: a view every 0.06 m at 0.3 m, 640×480). For each size:
+
+- ``vismem build-graph --pairs retrieval --jobs J`` and ``vismem index`` as commands, with
+  their wall time and peak memory (resident set of the command and all its worker
+  processes together, sampled every 0.2 s);
+- the edges an exhaustive graph would have with ≥ 50 inliers, and the share of them the
+  retrieval graph keeps (target ≥ 95 %), up to 1600 images. Exhaustive matching of 1600
+  images is 1.3 million pairs (hours on 2 cores), so the reference verifies, with
+  build-graph's own matcher and seeds, every pair whose two views' footprints on the plane
+  overlap at all (ground truth, used only to score): a pair that sees no common plane
+  cannot have 50 inliers of a correct homography. At 100 images the benchmark also runs
+  the true exhaustive build-graph (all 4950 pairs) and checks that it has no ≥ 50-inlier
+  edge outside the overlapping pairs.
+
+Growth exponents: least-squares slope of log(time) and log(memory) against log(images).
+Target: exponent ≤ 1.1 for build-graph with ``--pairs retrieval``.
+
+Run: ``.venv/bin/python benchmarks/bench_scale.py [--sizes 100,400,1600] [--big]
+[--jobs N]``. Writes the ``scaling`` section of benchmarks/results.json and
+docs/BENCHMARKS-scale.md. The default sizes take about 15–25 minutes on 2 cores; ``--big``
+adds 6400 images (retrieval only, no edge check; about as long again, or more).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE))
+
+import results  # noqa: E402
+
+ROOT = HERE.parent
+PAPER = ROOT / "configs" / "paper.yaml"
+OUT_MD = ROOT / "docs" / "BENCHMARKS-scale.md"
+VISMEM = [sys.executable, "-m", "vismem"]
+STRONG = 50  # inliers of an edge the retrieval graph must keep
+
+
+def _children() -> dict[int, list[int]]:
+    kids: dict[int, list[int]] = {}
+    for d in os.listdir("/proc"):
+        if d.isdigit():
+            try:
+                with open(f"/proc/{d}/stat") as f:
+                    ppid = int(f.read().rsplit(")", 1)[1].split()[1])
+            except (OSError, IndexError, ValueError):
+                continue
+            kids.setdefault(ppid, []).append(int(d))
+    return kids
+
+
+def _tree_rss(pid: int) -> int:
+    """Resident bytes of ``pid`` and all its descendants."""
+    kids, todo, total = _children(), [pid], 0
+    while todo:
+        p = todo.pop()
+        todo.extend(kids.get(p, []))
+        try:
+            with open(f"/proc/{p}/statm") as f:
+                total += int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
+        except (OSError, IndexError, ValueError):
+            pass
+    return total
+
+
+def run_measured(cmd: list[str], timeout: float) -> tuple[float, int, str]:
+    """(wall seconds, peak resident bytes of the process tree, stdout) of ``cmd``."""
+    t = time.perf_counter()
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    peak = [0]
+    done = threading.Event()
+
+    def sample():
+        while not done.is_set():
+            peak[0] = max(peak[0], _tree_rss(proc.pid))
+            done.wait(0.2)
+
+    th = threading.Thread(target=sample, daemon=True)
+    th.start()
+    try:
+        out, err = proc.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.communicate()
+        raise
+    finally:
+        done.set()
+        th.join()
+    if proc.returncode != 0:
+        raise RuntimeError(f"{' '.join(cmd)} failed:\n{err[-2000:]}")
+    return time.perf_counter() - t, peak[0], out
+
+
+def scale_config(n: int):
+    """The tiled scene and base grid of ``n`` (a square number of) images."""
+    from bench_graph_index import tiled_scene
+
+    from vismem.config import load_config
+
+    side = int(round(np.sqrt(n)))
+    extent = 0.06 * (side - 1)
+    cfg = load_config(PAPER)
+    cfg = cfg.replace("scene", tiled_scene(int(np.ceil((extent + 0.35) / 0.15)) + 1))
+    return cfg.replace(
+        "base",
+        replace(cfg.base, x_range_m=(0.0, extent), y_range_m=(0.0, extent), spacing_m=0.06,
+                heights_m=(0.30,)),
+    )  # fmt: skip
+
+
+def overlapping_pairs(base) -> list[tuple[int, int]]:
+    """Pairs (i < j) whose footprints on the plane overlap (ground truth; scoring only)."""
+    from vismem.sim.camera import clip_convex, plane_footprint
+
+    F = [plane_footprint(base.K[m], base.ground_truth_w_T_c[m], *base.size(m)) for m in base.names]
+    lo = np.array([f.min(axis=0) for f in F])
+    hi = np.array([f.max(axis=0) for f in F])
+    out = []
+    for i in range(len(F)):
+        cand = np.nonzero(np.all(lo[i + 1 :] < hi[i], axis=1) & np.all(hi[i + 1 :] > lo[i], axis=1))
+        for j in cand[0] + i + 1:
+            if len(clip_convex(F[i], F[int(j)])) >= 3:
+                out.append((i, int(j)))
+    return out
+
+
+def strong_reference(ws: Path, cfg, jobs: int) -> tuple[set, int]:
+    """Edges with ≥ STRONG inliers among the overlapping pairs, verified as build-graph does
+    (same matcher, same per-pair seeds, one thread per process)."""
+    from vismem.base import read_base
+    from vismem.executors import LocalExecutor
+    from vismem.stages.build_graph import _match_task, pair_seed
+
+    base = read_base(ws / "base.h5", images=False)
+    pairs = overlapping_pairs(base)
+    tasks = [(str(ws / "features.h5"), i, j, cfg.matching, pair_seed(cfg.graph.seed, i, j))
+             for i, j in pairs]  # fmt: skip
+    strong = set()
+    with LocalExecutor(jobs, chunksize=16) as ex:
+        for res in ex.map(_match_task, tasks, single_thread=True):
+            if res[5] and len(res[3]) >= STRONG:
+                strong.add((res[0], res[1]))
+    return strong, len(pairs)
+
+
+def graph_edges(path: Path, min_inliers: int = 0) -> set:
+    from vismem.stages.build_graph import read_graph
+
+    g = read_graph(path)
+    keep = g.inliers >= min_inliers
+    return set(zip(g.edge_i[keep].tolist(), g.edge_j[keep].tolist(), strict=True))
+
+
+def fit_exponent(ns, ys) -> float | None:
+    pts = [(n, y) for n, y in zip(ns, ys, strict=True) if y]
+    if len(pts) < 2:
+        return None
+    x, y = np.log([p[0] for p in pts]), np.log([p[1] for p in pts])
+    return float(np.polyfit(x, y, 1)[0])
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--sizes", default="100,400,1600")
+    ap.add_argument("--big", action="store_true", help="add 6400 images (retrieval only)")
+    ap.add_argument("--check-up-to", type=int, default=1600, help="edge check up to this size")
+    ap.add_argument("--jobs", type=int, default=os.cpu_count() or 1)
+    ap.add_argument("--timeout", type=float, default=3600, help="per command, seconds")
+    ap.add_argument("--out", type=Path, default=OUT_MD)
+    ap.add_argument("--no-record", action="store_true")
+    a, _ = ap.parse_known_args()
+    import logging
+
+    from vismem import progress
+    from vismem.stages import capture_base
+
+    logging.getLogger("vismem").setLevel(logging.ERROR)
+    progress.set_enabled(False)
+    sizes = [int(s) for s in a.sizes.split(",") if s]
+    if a.big:
+        sizes.append(6400)
+    rows = []
+    with tempfile.TemporaryDirectory(prefix="vismem-scale-") as d:
+        tmp = Path(d)
+        for n in sizes:
+            row = {"images": n, "load_before": results.load()}
+            cfg = scale_config(n)
+            ws = tmp / f"base{n}"
+            t = time.perf_counter()
+            capture_base.run_simulated(cfg, ws)
+            row["capture_s"] = time.perf_counter() - t
+            cfg_file = tmp / f"scale{n}.yaml"
+            gcfg = cfg.replace("graph", replace(cfg.graph, pairs="retrieval"))
+            cfg_file.write_text(gcfg.to_yaml())
+            cmd = VISMEM + ["build-graph", "-w", str(ws), "-c", str(cfg_file), "--jobs",
+                            str(a.jobs), "--pairs", "retrieval", "--json", "-q"]  # fmt: skip
+            try:
+                wall, peak, out = run_measured(cmd, a.timeout)
+            except subprocess.TimeoutExpired:
+                row["not_measured"] = f"build-graph took more than {a.timeout:.0f} s"
+                rows.append(row)
+                print(f"{n} images: {row['not_measured']}", flush=True)
+                break
+            s = json.loads(out)
+            row.update(graph_s=wall, graph_peak_mb=peak / 2**20, pairs=s["pairs_tested"],
+                       edges=s["edges"], components=s["components"])  # fmt: skip
+            cmd = VISMEM + ["index", "-w", str(ws), "-c", str(cfg_file), "--json", "-q"]
+            try:
+                wall, peak, _ = run_measured(cmd, a.timeout)
+                row.update(index_s=wall, index_peak_mb=peak / 2**20)
+            except (subprocess.TimeoutExpired, RuntimeError) as e:
+                row["index_not_measured"] = str(e).splitlines()[0][:200]
+            if n <= a.check_up_to:
+                t = time.perf_counter()
+                strong, n_overlap = strong_reference(ws, gcfg, a.jobs)
+                kept = strong & graph_edges(ws / "graph.h5")
+                row.update(overlapping_pairs=n_overlap, strong_edges=len(strong),
+                           strong_kept=len(kept), strong_share=len(kept) / max(len(strong), 1),
+                           check_s=time.perf_counter() - t)  # fmt: skip
+                if n == min(sizes):
+                    # the true exhaustive graph once: nothing strong outside overlapping pairs
+                    ex_ws = tmp / f"exhaustive{n}"
+                    ex_ws.mkdir()
+                    (ex_ws / "base.h5").symlink_to(ws / "base.h5")
+                    ecmd = VISMEM + ["build-graph", "-w", str(ex_ws), "-c", str(cfg_file),
+                                     "--jobs", str(a.jobs), "--pairs", "exhaustive", "--json",
+                                     "-q"]  # fmt: skip
+                    wall, _, out = run_measured(ecmd, a.timeout)
+                    ex_strong = graph_edges(ex_ws / "graph.h5", STRONG)
+                    row.update(exhaustive_s=wall, exhaustive_pairs=json.loads(out)["pairs_tested"],
+                               exhaustive_strong=len(ex_strong),
+                               exhaustive_strong_outside_overlap=len(ex_strong - strong),
+                               overlap_strong_not_exhaustive=len(strong - ex_strong))  # fmt: skip
+            row["load_after"] = results.load()
+            rows.append(row)
+            print(json.dumps(row), flush=True)
+            for p in ws.glob("*.h5"):  # keep the disk use bounded
+                p.unlink()
+    measured = [r for r in rows if "graph_s" in r]
+    ns = [r["images"] for r in measured]
+    exps = {
+        "graph_time": fit_exponent(ns, [r["graph_s"] for r in measured]),
+        "graph_memory": fit_exponent(ns, [r["graph_peak_mb"] for r in measured]),
+        "index_time": fit_exponent(ns, [r.get("index_s") for r in measured]),
+        "index_memory": fit_exponent(ns, [r.get("index_peak_mb") for r in measured]),
+    }
+    checked = [r for r in measured if "strong_share" in r]
+    worst = min((r["strong_share"] for r in checked), default=None)
+    loads = [x for r in rows for x in (r["load_before"][0], r.get("load_after", [0])[0])]
+    not_measured = [
+        f"{r['images']} images: {r['not_measured']}" for r in rows if "not_measured" in r
+    ]
+    if 6400 not in sizes:
+        not_measured.append("6400 images: not run by default (`--big`; retrieval only)")
+    e = exps["graph_time"]
+    targets = [
+        results.target(
+            f"build-graph --pairs retrieval, {'→'.join(map(str, ns))} images: time exponent",
+            "≤ 1.1", f"{e:.2f} (load {min(loads):.1f}–{max(loads):.1f})" if e else "—",
+            None if e is None else e <= 1.1, "; ".join(not_measured),
+        ),
+        results.target(
+            f"retrieval graph keeps the ≥ {STRONG}-inlier edges (checked up to "
+            f"{max((r['images'] for r in checked), default=0)} images)", "≥ 95 %",
+            ", ".join(f"{r['images']}: {100 * r['strong_share']:.1f} % of {r['strong_edges']}"
+                      for r in checked) or "—",
+            None if worst is None else worst >= 0.95,
+        ),
+    ]  # fmt: skip
+    data = {"jobs": a.jobs, "rows": rows, "exponents": exps, "not_measured": not_measured}
+    if not a.no_record:
+        results.record("scaling", data, targets)
+    write_md(a, rows, exps, not_measured, loads)
+    return 0
+
+
+def _f(x, fmt="{:.1f}") -> str:
+    return "—" if x is None else fmt.format(x)
+
+
+def write_md(a, rows, exps, not_measured, loads) -> None:
+    m = results.machine()
+    lines = [
+        "# Scaling of build-graph and index",
+        "",
+        f"Machine: {m['cpu']}, {m['cores']} cores, {m['memory_gib']} GiB; versions "
+        f"{m['versions']}. Command: `.venv/bin/python benchmarks/bench_scale.py "
+        f"--sizes {a.sizes}{' --big' if a.big else ''} --jobs {a.jobs}`; load average (1 min) "
+        f"{min(loads):.2f}–{max(loads):.2f} during the run (the machine is shared).",
+        "",
+        "| images | pairs tested | edges | components | build-graph s | peak MB | index s | "
+        "index peak MB | ≥ 50-inlier edges kept |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        if "graph_s" not in r:
+            lines.append(f"| {r['images']} | not measured: {r['not_measured']} |||||||")
+            continue
+        kept = (f"{r['strong_kept']} / {r['strong_edges']} ({100 * r['strong_share']:.1f} %)"
+                if "strong_share" in r else "not checked")  # fmt: skip
+        lines.append(
+            f"| {r['images']} | {r['pairs']} | {r['edges']} | {r['components']} | "
+            f"{r['graph_s']:.1f} | {r['graph_peak_mb']:.0f} | {_f(r.get('index_s'))} | "
+            f"{_f(r.get('index_peak_mb'), '{:.0f}')} | {kept} |"
+        )
+    lines += [
+        "",
+        "Growth exponents (slope of log y against log images): build-graph time "
+        f"{_f(exps['graph_time'], '{:.2f}')}, memory {_f(exps['graph_memory'], '{:.2f}')}; "
+        f"index time {_f(exps['index_time'], '{:.2f}')}, memory "
+        f"{_f(exps['index_memory'], '{:.2f}')}.",
+        "",
+    ]
+    ex = [r for r in rows if "exhaustive_s" in r]
+    for r in ex:
+        lines += [
+            f"Reference check at {r['images']} images: the exhaustive build-graph "
+            f"({r['exhaustive_pairs']} pairs, {r['exhaustive_s']:.1f} s) has "
+            f"{r['exhaustive_strong']} edges with ≥ {STRONG} inliers, "
+            f"{r['exhaustive_strong_outside_overlap']} of them outside the "
+            f"{r['overlapping_pairs']} overlapping pairs, and the overlapping-pair reference "
+            f"has {r['overlap_strong_not_exhaustive']} the exhaustive graph lacks.",
+            "",
+        ]
+    if not_measured:
+        lines += ["Not measured: " + "; ".join(not_measured) + ".", ""]
+    a.out.write_text("\n".join(lines))
+    print(f"wrote {a.out}")
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
