@@ -9,7 +9,8 @@ the tasks, to the one process that writes the artefacts. Two kinds:
   (``tcp://HOST:PORT``), or, without an address, a cluster of ``workers`` processes started
   on this machine for the run. Tasks are submitted a window at a time (so that neither the
   scheduler nor this process holds every task and result at once), results stream back as
-  they complete; a worker lost mid-task has its tasks rerun elsewhere by the scheduler.
+  they complete; a worker lost mid-task has its tasks (and the data they need) rerun
+  elsewhere by the scheduler.
 
 Local workers see this machine's files, so their tasks name the workspace's files and read
 them; a cluster's workers may not, so tasks sent there carry their data (:attr:`shares_files`).
@@ -150,6 +151,10 @@ def _dask_call(fn, task, token, initializer, initargs):
     return fn(task)
 
 
+def _identity(x):
+    return x
+
+
 def _import_distributed():
     try:
         import distributed
@@ -241,13 +246,12 @@ class DaskExecutor(Executor):
                 fut.cancel()
 
     def scatter(self, data: list) -> list:
-        """Put ``data`` on the cluster's workers once (a copy on two of them, so that losing
-        one worker loses nothing); the returned futures stand for the data in tasks."""
+        """Put ``data`` on the cluster's workers once; the returned futures stand for it in
+        tasks. Each item is the result of a task that holds it (not scattered data): a
+        worker lost with it has it recomputed elsewhere from the scheduler's copy of the
+        task, instead of failing the tasks that need it."""
         self.start()
-        futs = self.client.scatter(data, hash=False)
-        if len(self.client.nthreads()) > 1:
-            self.client.replicate(futs, n=2)
-        return futs
+        return [self.client.submit(_identity, x, pure=False) for x in data]
 
     def close(self, wait: bool = True) -> None:
         del wait  # map() cancels the tasks it submitted and did not hand back
