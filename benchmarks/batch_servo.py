@@ -254,10 +254,11 @@ def task_world(cfg) -> tuple[list[np.ndarray], object]:
     return Scene.from_config(cfg.scene).photo_polygons(), reachable
 
 
-def _setup(ws: Path, batches: dict, robust_robot: str, robot: str) -> None:
+def _setup(ws: Path, batches: dict, robust_robot: str, robot: str, config: Path = CONFIG) -> None:
     """Per-process state: the config, the scene's photos, a UR5 for the reachability check.
 
-    ``batches``: name → (DrawRules, variants).
+    ``batches``: name → (DrawRules, variants). ``config``: given by the parent, since a Dask
+    worker imports this module from its own scratch folder, away from configs/.
     """
     import cv2
 
@@ -265,7 +266,7 @@ def _setup(ws: Path, batches: dict, robust_robot: str, robot: str) -> None:
 
     # the loop sets its own thread count; planning must not depend on the process either
     cv2.setNumThreads(1)
-    cfg = load_config(CONFIG)
+    cfg = load_config(config)
     photos, reachable = task_world(cfg)
     _STATE.update(
         cfg=cfg,
@@ -782,7 +783,8 @@ def main() -> None:
         else:
             info["base_s"] = 0.0
         init = (
-            ws, {B.name: (B.rules, B.variants) for B in batches}, args.robust_robot, args.robot
+            ws, {B.name: (B.rules, B.variants) for B in batches}, args.robust_robot, args.robot,
+            CONFIG,
         )  # fmt: skip
         from vismem.executors import make_executor
 

@@ -87,6 +87,7 @@ def closed_loop(sp, robot_kind: str) -> None:
     print(f"  {'step CPU time':<14} mean {np.mean(cpu[1:]):.3f}")
     for i, name in enumerate(TIMING_PARTS):
         print(f"  {name:<14} {_stats(T[:, i])}")
+    return total, T
 
 
 def micro(sp) -> None:
@@ -211,7 +212,33 @@ def main() -> None:
     print(f"path: {sp.path.N + 1} images, {sum(len(p.idx_i) for p in sp.path.pairs)} matches")
     micro(sp)
     for kind in ("free", "ur5") if args.robot == "both" else (args.robot,):
-        closed_loop(sp, kind)
+        total, T = closed_loop(sp, kind)
+        if kind == "ur5" and args.task == "u":
+            _record_step(total, T)
+
+
+def _record_step(total, T) -> None:
+    """The servo-loop target of issue 13 in benchmarks/results.json."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    import results
+
+    med = float(np.median(total))
+    parts = {n: float(np.median(T[:, i])) for i, n in enumerate(TIMING_PARTS)}
+    load = results.load()
+    results.record(
+        "servo_loop",
+        {"step_ms": results.stats(total), "parts_median_ms": parts, "load": load},
+        [results.target(
+            "servo loop step, UR5, 640×480, U path (median)", "≤ 3 ms",
+            f"{med:.2f} ms (track {parts.get('track', float('nan')):.2f} ms; load {load[0]:.1f})",
+            med <= 3.0,
+            "the KLT work of issue 13 (track only what the window needs, pyramid depth from "
+            "the motion) is not done yet",
+        )],
+    )  # fmt: skip
 
 
 if __name__ == "__main__":

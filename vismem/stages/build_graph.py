@@ -192,8 +192,8 @@ def read_graph(path: Path) -> ImageGraph:
 
 
 def select_pairs(names: list[str], feats, config) -> tuple[np.ndarray, str]:
-    """(P, 2) int pairs i < j to match, sorted, and the mode used. ``feats``: a
-    :class:`~vismem.features.FeatureReader` of features.h5, or name → Features."""
+    """(P, 2) int pairs i < j to match, sorted, and the mode used; ``feats`` is the
+    :class:`~vismem.features.FeatureReader` of features.h5."""
     g: GraphConfig = config.graph
     n = len(names)
     mode = g.pairs
@@ -211,14 +211,9 @@ def select_pairs(names: list[str], feats, config) -> tuple[np.ndarray, str]:
 
     m = g.retrieval_descriptors
     cfg = replace(config.index, kind=g.retrieval_index, ivf_nprobe=g.retrieval_nprobe, ivf_nlist=0)
-    if hasattr(feats, "descriptors"):  # a FeatureReader: read only the descriptors used
 
-        def head(nm):
-            return feats.descriptors(nm, m)
-    else:
-
-        def head(nm):
-            return feats[nm].descriptors[:m]
+    def head(nm):  # only the descriptors used are read
+        return feats.descriptors(nm, m)
 
     index = VoteIndex.build([head(nm) for nm in names], names, cfg)
     chosen = set()
