@@ -416,12 +416,17 @@ def plan_task(
     return out, tcfg
 
 
-def process_seed(item: tuple[str, int]) -> dict:
-    """Draw, plan and servo the task of ``item`` = (batch, seed); a dict whose ``status`` is
-    accepted or redrawn (with ``why``)."""
+def process_seed(item: tuple) -> dict:
+    """Draw, plan and servo the task of ``item`` = (batch, seed[, setup arguments]); a dict
+    whose ``status`` is accepted or redrawn (with ``why``). With the setup arguments, the
+    process sets itself up on its first task (a Dask worker has no initializer of ours that
+    survives the module being (re)loaded from the uploaded file)."""
     from vismem.path_io import read_path
 
-    batch, seed = item
+    batch, seed, *init = item
+    if init and _STATE.get("init") != init[0]:
+        _setup(*init[0])
+        _STATE["init"] = init[0]
     rules, variants = _STATE["batches"][batch]
     cfg, ws = _STATE["cfg"], _STATE["ws"]
     out, tcfg = plan_task(cfg, ws, seed, rules, _STATE["photos"], _STATE["reachable"])
@@ -791,14 +796,14 @@ def main() -> None:
         for B in batches:
             # one executor per batch: it is stopped (queued candidates dropped) once the
             # batch has its n accepted tasks
-            ex = make_executor(args.executor, args.jobs, args.scheduler, _setup, init)
+            ex = make_executor(args.executor, args.jobs, args.scheduler)
             try:
                 if args.executor == "dask":
                     ex.start()
                     # the workers import this module by name (tasks and rules pickle by
                     # reference to it)
                     ex.client.upload_file(str(Path(__file__).resolve()))
-                items = ((B.name, B.first_seed + k) for k in range(500))
+                items = ((B.name, B.first_seed + k, init) for k in range(500))
                 # in seed order either way: the first n accepted are the same tasks
                 for r in ex.map(process_seed, items):
                     if r["status"] == "accepted":

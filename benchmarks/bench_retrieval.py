@@ -184,6 +184,56 @@ def bench_size(n: int, X, ids, n_images: int, queries, args) -> list[dict]:
     return rows
 
 
+def report(a, sizes, rows, notes, load0) -> None:
+    load1 = results.load()
+    targets = []
+    for n in sizes:
+        goal = TARGET_MS.get(n)
+        sub = [r for r in rows if r["size"] == n and "query_ms" in r and r["index"] != "exact"]
+        ok = [r for r in sub if r["recall1_image"] >= 0.95 and (goal is None or
+              r["query_ms"] <= goal) and (n < 10_000_000 or r["resident_mb"] <= 2048)]  # fmt: skip
+        best = min(ok or sub, key=lambda r: r["query_ms"], default=None)
+        measured = "—" if best is None else (
+            f"{best['index']}: {best['query_ms']:.1f} ms, recall@1 {best['recall1_image']:.2f}, "
+            f"{best['resident_mb']:.0f} MB")  # fmt: skip
+        targets.append(results.target(
+            f"vote of a 1000-descriptor query against {n:.0e} descriptors",
+            f"≤ {goal} ms, recall@1 ≥ 0.95" + (", ≤ 2 GB" if n >= 10_000_000 else ""),
+            measured + f" (load {load0[0]:.1f}–{load1[0]:.1f})", bool(ok) if sub else None,
+            "" if sub else "not reached in this run (stopped, or still running)",
+        ))  # fmt: skip
+    data = {"rows": rows, "notes": notes, "load": [load0, load1]}
+    if not a.no_record:
+        results.record("retrieval", data, targets)
+    m = results.machine()
+    lines = [
+        "# Retrieval at 10⁵–10⁷ descriptors", "",
+        f"Machine: {m['cpu']}, {m['cores']} cores; versions {m['versions']}. Command: "
+        f"`.venv/bin/python benchmarks/bench_retrieval.py --sizes {a.sizes} --threads "
+        f"{a.threads}`; load average "
+        f"{load0[0]:.2f} at the start, {load1[0]:.2f} at the end. " + "; ".join(notes) + ".",
+        "",
+        "Query = the 1000 strongest descriptors of a held-out image, k = 5 votes each, FAISS "
+        f"on {a.threads or 'every'} thread(s) (builds on every core); latency = median over "
+        "the 5 queries; recall@1 = same top image as exact search (image) and same nearest "
+        "descriptor (descriptor); resident = the index's serialised size (plus the descriptors "
+        "the VoteIndex keeps).",
+        "",
+        "| descriptors | index | build s | query ms | recall@1 image | recall@1 descriptor | "
+        "resident MB | note |", "|---|---|---|---|---|---|---|---|",
+    ]  # fmt: skip
+    for r in rows:
+        if "query_ms" not in r:
+            lines.append(f"| {r['size']:.0e} | {r['index']} | | | | | | {r['note']} |")
+            continue
+        res = "—" if r.get("resident_mb") is None else f"{r['resident_mb']:.0f}"
+        lines.append(f"| {r['size']:.0e} | {r['index']} | {r['build_s']:.1f} | "
+                     f"{r['query_ms']:.1f} | {r['recall1_image']:.2f} | "
+                     f"{r['recall1_descriptor']:.3f} | {res} | {r['note']} |")  # fmt: skip
+    a.out.write_text("\n".join(lines) + "\n")
+    print(f"wrote {a.out}")
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--sizes", default="1e5,1e6,1e7")
@@ -219,6 +269,7 @@ def main() -> int:
                 # whole images: the first ones up to n descriptors
                 X, ids = real[:n], real_ids[:n]
                 rows += bench_size(n, X, ids, int(ids.max()) + 1, queries, a)
+                report(a, sizes, rows, notes, load0)
                 continue
             copies = int(np.ceil(n / len(real)))
             path = tmp / f"x{n}.f32"
@@ -239,52 +290,8 @@ def main() -> int:
                          f"{a.copy_sigma} per component")  # fmt: skip
             rows += bench_size(n, X, ids, int(ids.max()) + 1, queries, a)
             del X
-    load1 = results.load()
-    targets = []
-    for n in sizes:
-        goal = TARGET_MS.get(n)
-        sub = [r for r in rows if r["size"] == n and "query_ms" in r and r["index"] != "exact"]
-        ok = [r for r in sub if r["recall1_image"] >= 0.95 and (goal is None or
-              r["query_ms"] <= goal) and (n < 10_000_000 or r["resident_mb"] <= 2048)]  # fmt: skip
-        best = min(ok or sub, key=lambda r: r["query_ms"], default=None)
-        measured = "—" if best is None else (
-            f"{best['index']}: {best['query_ms']:.1f} ms, recall@1 {best['recall1_image']:.2f}, "
-            f"{best['resident_mb']:.0f} MB")  # fmt: skip
-        targets.append(results.target(
-            f"vote of a 1000-descriptor query against {n:.0e} descriptors",
-            f"≤ {goal} ms, recall@1 ≥ 0.95" + (", ≤ 2 GB" if n >= 10_000_000 else ""),
-            measured + f" (load {load0[0]:.1f}–{load1[0]:.1f})", bool(ok) if sub else None,
-        ))  # fmt: skip
-    data = {"rows": rows, "notes": notes, "load": [load0, load1]}
-    if not a.no_record:
-        results.record("retrieval", data, targets)
-    m = results.machine()
-    lines = [
-        "# Retrieval at 10⁵–10⁷ descriptors", "",
-        f"Machine: {m['cpu']}, {m['cores']} cores; versions {m['versions']}. Command: "
-        f"`.venv/bin/python benchmarks/bench_retrieval.py --sizes {a.sizes} --threads "
-        f"{a.threads}`; load average "
-        f"{load0[0]:.2f} at the start, {load1[0]:.2f} at the end. " + "; ".join(notes) + ".",
-        "",
-        "Query = the 1000 strongest descriptors of a held-out image, k = 5 votes each, FAISS "
-        f"on {a.threads or 'every'} thread(s) (builds on every core); latency = median over "
-        "the 5 queries; recall@1 = same top image as exact search (image) and same nearest "
-        "descriptor (descriptor); resident = the index's serialised size (plus the descriptors "
-        "the VoteIndex keeps).",
-        "",
-        "| descriptors | index | build s | query ms | recall@1 image | recall@1 descriptor | "
-        "resident MB | note |", "|---|---|---|---|---|---|---|---|",
-    ]  # fmt: skip
-    for r in rows:
-        if "query_ms" not in r:
-            lines.append(f"| {r['size']:.0e} | {r['index']} | | | | | | {r['note']} |")
-            continue
-        res = "—" if r.get("resident_mb") is None else f"{r['resident_mb']:.0f}"
-        lines.append(f"| {r['size']:.0e} | {r['index']} | {r['build_s']:.1f} | "
-                     f"{r['query_ms']:.1f} | {r['recall1_image']:.2f} | "
-                     f"{r['recall1_descriptor']:.3f} | {res} | {r['note']} |")  # fmt: skip
-    a.out.write_text("\n".join(lines) + "\n")
-    print(f"wrote {a.out}")
+            report(a, sizes, rows, notes, load0)
+    report(a, sizes, rows, notes, load0)
     return 0
 
 

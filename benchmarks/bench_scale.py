@@ -30,6 +30,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -237,21 +238,38 @@ def main() -> int:
                     # the true exhaustive graph once: nothing strong outside overlapping pairs
                     ex_ws = tmp / f"exhaustive{n}"
                     ex_ws.mkdir()
+                    # the same base and features (reused, not extracted again)
                     (ex_ws / "base.h5").symlink_to(ws / "base.h5")
+                    shutil.copy(ws / "features.h5", ex_ws / "features.h5")
                     ecmd = VISMEM + ["build-graph", "-w", str(ex_ws), "-c", str(cfg_file),
                                      "--jobs", str(a.jobs), "--pairs", "exhaustive", "--json",
                                      "-q"]  # fmt: skip
-                    wall, _, out = run_measured(ecmd, a.timeout)
-                    ex_strong = graph_edges(ex_ws / "graph.h5", STRONG)
-                    row.update(exhaustive_s=wall, exhaustive_pairs=json.loads(out)["pairs_tested"],
-                               exhaustive_strong=len(ex_strong),
-                               exhaustive_strong_outside_overlap=len(ex_strong - strong),
-                               overlap_strong_not_exhaustive=len(strong - ex_strong))  # fmt: skip
+                    try:
+                        wall, _, out = run_measured(ecmd, a.timeout)
+                    except subprocess.TimeoutExpired:
+                        row["exhaustive_not_measured"] = f"more than {a.timeout:.0f} s"
+                        wall = None
+                    ex_strong = graph_edges(ex_ws / "graph.h5", STRONG) if wall else set()
+                    if wall:
+                            row.update(
+                            exhaustive_s=wall, exhaustive_pairs=json.loads(out)["pairs_tested"],
+                            exhaustive_strong=len(ex_strong),
+                            exhaustive_strong_outside_overlap=len(ex_strong - strong),
+                            overlap_strong_not_exhaustive=len(strong - ex_strong),
+                        )
             row["load_after"] = results.load()
             rows.append(row)
             print(json.dumps(row), flush=True)
             for p in ws.glob("*.h5"):  # keep the disk use bounded
                 p.unlink()
+            # recorded after every size: a run stopped later keeps what it measured
+            report(a, rows, sizes)
+    report(a, rows, sizes)
+    return 0
+
+
+def report(a, rows: list[dict], sizes: list[int]) -> None:
+    done = {r["images"] for r in rows}
     measured = [r for r in rows if "graph_s" in r]
     ns = [r["images"] for r in measured]
     exps = {
@@ -266,6 +284,8 @@ def main() -> int:
     not_measured = [
         f"{r['images']} images: {r['not_measured']}" for r in rows if "not_measured" in r
     ]
+    not_measured += [f"{n} images: not reached (run stopped or still running)"
+                     for n in sizes if n not in done]  # fmt: skip
     if 6400 not in sizes:
         not_measured.append("6400 images: not run by default (`--big`; retrieval only)")
     e = exps["graph_time"]
@@ -287,7 +307,6 @@ def main() -> int:
     if not a.no_record:
         results.record("scaling", data, targets)
     write_md(a, rows, exps, not_measured, loads)
-    return 0
 
 
 def _f(x, fmt="{:.1f}") -> str:
