@@ -494,6 +494,20 @@ def select_tasks(
     return accepted, cpu
 
 
+def planned_tasks(ws: Path, counts: dict[str, int], paper: bool) -> list[dict]:
+    """The tasks already planned in ``ws`` (``paths/``): the paper task and the first
+    ``counts[batch]`` seeds of each batch's range that have a path (for ``--cached-only``)."""
+    have = {p.stem for p in (ws / "paths").glob("*.h5")}
+    out = []
+    if paper and "paper" in have:
+        out.append({"batch": "paper", "seed": -1, "task_name": "paper"})
+    for b, n in counts.items():
+        first = BATCHES[b][2]
+        seeds = [k for k in range(first, first + 500) if f"batch{k}" in have][:n]
+        out += [{"batch": b, "seed": k, "task_name": f"batch{k}"} for k in seeds]
+    return out
+
+
 def main(argv: list[str] | None = None) -> Study:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--batch-n", type=int, default=20, help="tasks of the batch (0: none)")
@@ -560,9 +574,12 @@ def main(argv: list[str] | None = None) -> Study:
         if not (ws / "index.h5").exists():
             _log(f"building the base in {ws} …")
             build_base(ws)
-        tasks, select_cpu = select_tasks(
-            ws, counts, not args.no_paper, args.jobs, replan=args.workspace is None
-        )
+        if args.cached_only:
+            tasks, select_cpu = planned_tasks(ws, counts, not args.no_paper), 0.0
+        else:
+            tasks, select_cpu = select_tasks(
+                ws, counts, not args.no_paper, args.jobs, replan=args.workspace is None
+            )
         _log(f"{len(tasks)} tasks planned in {time.perf_counter() - t0:.0f} s; "
              f"{len(plan.runs())} runs each")  # fmt: skip
         cache = args.cache / code_key() if args.cache else None
