@@ -393,6 +393,16 @@ def run_task(item: dict) -> dict:
     from vismem.workspace import Workspace
 
     c0, t0 = time.process_time(), time.perf_counter()
+    rows, todo = [], []
+    for spec, profile in item["runs"]:
+        cached = _cache_file(item, spec, profile)
+        if cached is not None and cached.exists():
+            rows.append(json.loads(cached.read_text()))
+        elif not item.get("cached_only"):
+            todo.append((spec, profile, cached))
+    out = {"rows": rows, "pid": os.getpid()}
+    if not todo:
+        return {**out, "cpu_s": time.process_time() - c0, "wall_s": time.perf_counter() - t0}
     ws = Workspace(item["ws"])
     W = _world(item["ws"])
     path, gt, _ = read_path(ws.path(item["task_name"]))
@@ -401,14 +411,7 @@ def run_task(item: dict) -> dict:
     renderer = Renderer(Scene.from_config(world.scene), world.camera)
     K = world.camera.K
     views, _ = reference_polylines(path, gt, K)
-    rows = []
-    for spec, profile in item["runs"]:
-        cached = _cache_file(item, spec, profile)
-        if cached is not None and cached.exists():
-            rows.append(json.loads(cached.read_text()))
-            continue
-        if item.get("cached_only"):
-            continue
+    for spec, profile, cached in todo:
         cfg = configured(W["cfg"], spec, profile, item["robot"], max(item["seed"], 0))
         robot = make_robot(cfg.robot)
         t = time.perf_counter()
@@ -442,12 +445,7 @@ def run_task(item: dict) -> dict:
             tmp = cached.with_suffix(".tmp")
             tmp.write_text(json.dumps(row))
             tmp.replace(cached)
-    return {
-        "rows": rows,
-        "cpu_s": time.process_time() - c0,
-        "wall_s": time.perf_counter() - t0,
-        "pid": os.getpid(),
-    }
+    return {**out, "cpu_s": time.process_time() - c0, "wall_s": time.perf_counter() - t0}
 
 
 # --- main ----------------------------------------------------------------------------------
