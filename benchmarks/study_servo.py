@@ -196,14 +196,27 @@ def orientation_shift_deg(Ta: np.ndarray, Tb: np.ndarray) -> float:
     return float(np.degrees(np.mean(np.arccos(cos))))
 
 
+#: the potential without its appearance term, as a control of what ties it to the views
+NO_APPEARANCE = "potential, appearance off"
+
+
+def _view_runs(cfg: Config) -> dict[str, tuple[str, Config]]:
+    runs = {m: (m, cfg) for m in METHODS}
+    if hasattr(getattr(cfg.servo, "potential", None), "appearance"):
+        runs[NO_APPEARANCE] = ("potential", with_key(cfg, "servo.potential.appearance", False))
+    return runs
+
+
 def study_views(cfg: Config) -> str:
+    runs = _view_runs(cfg)
+
     def run_all(sp) -> dict:
         v, c = reference_polylines(sp.path, sp.poses, sp.renderer.K)
         out = {}
-        for method in METHODS:
-            res = run_method(cfg, method, sp.path, sp.poses, sp.renderer, sp.renderer.K)
-            out[method] = measure(res, sp.renderer.K, sp.poses, v, c)
-            out[method]["_T"] = np.asarray(res.rows["w_T_c"])
+        for label, (method, c_m) in runs.items():
+            res = run_method(c_m, method, sp.path, sp.poses, sp.renderer, sp.renderer.K)
+            out[label] = measure(res, sp.renderer.K, sp.poses, v, c)
+            out[label]["_T"] = np.asarray(res.rows["w_T_c"])
         return out
 
     ref = run_all(moved_task())
@@ -214,7 +227,7 @@ def study_views(cfg: Config) -> str:
     ]
     for name, label, across, height, tilt, tilt_across in VIEW_MOVES:
         moved = run_all(moved_task(across, height, tilt, tilt_across))
-        for method in METHODS:
+        for method in runs:
             r, m = ref[method], moved[method]
             shift = mean_distance_pct(r["_P"], m["_P"])
             L.append(
@@ -225,7 +238,7 @@ def study_views(cfg: Config) -> str:
             print(f"views {name} {method}: {shift:.2f} %", file=sys.stderr, flush=True)
     head = (
         "Unmoved runs: "
-        + "; ".join(f"{m} {_reason(ref[m])}, 3D path {ref[m]['path_3d_m']:.3f} m" for m in METHODS)
+        + "; ".join(f"{m} {_reason(ref[m])}, 3D path {ref[m]['path_3d_m']:.3f} m" for m in runs)
         + "."
     )
     return head + "\n\n" + "\n".join(L)
