@@ -185,6 +185,9 @@ def main() -> int:
     ap.add_argument("--timeout", type=float, default=3600, help="per command, seconds")
     ap.add_argument("--out", type=Path, default=OUT_MD)
     ap.add_argument("--no-record", action="store_true")
+    ap.add_argument("--append", action="store_true",
+                    help="keep the rows of other sizes already in results.json (a run split in "
+                    "parts; each row keeps its own load)")  # fmt: skip
     a, _ = ap.parse_known_args()
     import logging
 
@@ -197,9 +200,15 @@ def main() -> int:
     if a.big:
         sizes.append(6400)
     rows = []
+    if a.append and results.RESULTS.exists():
+        previous = json.loads(results.RESULTS.read_text()).get("scaling", {}).get("rows", [])
+        rows = [r for r in previous if r["images"] not in sizes]
+        sizes = sorted({r["images"] for r in rows} | set(sizes))
     with tempfile.TemporaryDirectory(prefix="vismem-scale-") as d:
         tmp = Path(d)
         for n in sizes:
+            if any(r["images"] == n for r in rows):
+                continue
             row = {"images": n, "load_before": results.load()}
             cfg = scale_config(n)
             ws = tmp / f"base{n}"
@@ -259,6 +268,7 @@ def main() -> int:
                         )
             row["load_after"] = results.load()
             rows.append(row)
+            rows.sort(key=lambda r: r["images"])
             print(json.dumps(row), flush=True)
             for p in ws.glob("*.h5"):  # keep the disk use bounded
                 p.unlink()
