@@ -78,14 +78,22 @@ def aggregate(rows: list[dict], label: str, reference: str = REFERENCE) -> Aggre
     return a
 
 
+def _sweep_label(method: str, N: int) -> str:
+    return method if N == DEFAULT_N else f"{method} N={N}"
+
+
 def sweep_table(rows: list[dict], thresholds) -> list[dict]:
     """Per threshold N: each method's median pp path (CI), failure rate, and the paired
-    ratio potential(N) / switching(N)."""
+    ratio potential(N) / switching(N), over the tasks run at every threshold by both methods
+    (so that the curves compare the same tasks)."""
+    labels = [_sweep_label(m, N) for N in thresholds for m in ("potential", "ibvs-switching")]
+    common = set.intersection(*({r["task"] for r in _by(rows, label=L)} for L in labels))
+    rows = [r for r in rows if r["task"] in common]
+    tasks = sorted(common)
     out = []
     for N in thresholds:
-        lab = {m: (m if N == DEFAULT_N else f"{m} N={N}") for m in ("potential", "ibvs-switching")}
+        lab = {m: _sweep_label(m, N) for m in ("potential", "ibvs-switching")}
         rec: dict = {"N": N}
-        tasks = sorted({r["task"] for r in rows if r["label"] == lab["potential"]})
         for m, L in lab.items():
             mine = _by(rows, label=L)
             conv = [r["pp_path_px"] for r in mine if r["converged"]]
