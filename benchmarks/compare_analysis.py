@@ -369,9 +369,8 @@ def analyse(rows: list[dict], plan, info: dict) -> Study:
             sweeps[b] = sweep_table(R, thresholds)
             n_star[b] = shortest_switching(sweeps[b])
     for b in batches:
-        # a batch without its own sweep takes the threshold found on the first swept batch
-        N = n_star.get(b, next(iter(n_star.values()), None))
-        n_star[b] = N
+        # a batch without its own sweep is compared with the switching baseline's default
+        N = n_star.setdefault(b, None)
         R = _by(rows, batch=b, profile=plan.study_profile)
         verdicts[b] = [verdict(R, s.label, N) for s in plan.variants]
     return Study(rows, plan, aggs, sweeps, verdicts, n_star, info)
@@ -467,7 +466,8 @@ def markdown(st: Study) -> str:
             "every step (no fewer than the potential's where a set is smaller), no blind step, "
             "success no lower than the potential's, and the paired pp-path ratio to "
             "ibvs-switching at its shortest converging threshold has a 95 % CI entirely "
-            "below 1.",
+            "below 1 (on a batch without a sweep: at its default threshold, over the tasks "
+            "both ran).",
             "",
         ]
         body = [
