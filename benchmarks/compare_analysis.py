@@ -397,7 +397,8 @@ def summary(st: Study) -> list[str]:
     for b, sw in st.sweeps.items():
         ratios = ", ".join(f"N = {s['N']}: {_ci(s['ratio'], 2)}" for s in sw)
         L.append(
-            f"- **Sweep, {BATCH_TITLES.get(b, b)}**: potential / ibvs-switching at the same "
+            f"- **Sweep, {BATCH_TITLES.get(b, b)} ({sw[0]['potential n']} tasks run at every "
+            "threshold)**: potential / ibvs-switching at the same "
             f"threshold: {ratios}; switching's shortest converging threshold N = {st.n_star[b]}."
         )
     return [*L, ""]
@@ -442,7 +443,8 @@ def markdown(st: Study) -> str:
         L.append("")
     for b, sw in st.sweeps.items():
         L += [
-            f"### Threshold sweep, {BATCH_TITLES[b]} (profile `{plan.study_profile}`)",
+            f"### Threshold sweep, {BATCH_TITLES[b]}: the {sw[0]['potential n']} tasks run at "
+            f"every threshold (profile `{plan.study_profile}`)",
             "",
             "The same threshold N for the potential's N_M (`servo` N_M) and the switching "
             "baseline's rule (`ibvs_switching.switch_min_points`); median over the converged "
