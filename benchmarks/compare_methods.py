@@ -563,7 +563,7 @@ def main(argv: list[str] | None = None) -> Study:
         date=datetime.datetime.now().astimezone().strftime("%Y-%m-%d %H:%M %Z"),
         command="make compare" if argv is None and len(sys.argv) == 1
         else "benchmarks/compare_methods.py " + shlex.join(sys.argv[1:] if argv is None else argv),
-        jobs=args.jobs, robot=args.robot,
+        jobs=args.jobs, robot=args.robot, profiles_available=len(have),
     )  # fmt: skip
     t0, c0 = time.perf_counter(), time.process_time()
     counts = {b: n for b, n in (("batch", args.batch_n), ("crossing", args.crossing_n)) if n > 0}
