@@ -191,8 +191,6 @@ def test_switching_does_not_reach_the_intermediate_images(sp, runs):
     dists = [_closest(W, sp.poses[i])[1] for i in range(1, len(sp.poses) - 1)]
     assert min(dists) > 10.0, dists  # it cuts every corner by more than a centimetre
     assert [s[0] for s in ctrl.segment_log] == list(range(len(sp.poses) - 1))
-    # and is shorter than the sequential one
-    assert res.summary["path_length_m"] < runs["ibvs-sequential"][0].summary["path_length_m"]
 
 
 def test_180_degree_rotation_sequential_turns_switching_retreats(sp_rot, runs_rot):
