@@ -35,7 +35,7 @@ def worker(tree: str, runs: int) -> None:
     assert Path(vismem.__file__).resolve().is_relative_to(Path(tree).resolve()), vismem.__file__
     from servo_fixtures import U_TASK, make_path, pose
 
-    from vismem.servo.controller import PotentialConfig
+    from vismem.servo.config import ServoConfig
     from vismem.servo.loop import LoopConfig, run_closed_loop
     from vismem.sim.robot import RobotConfig, UR5Robot
 
@@ -46,7 +46,7 @@ def worker(tree: str, runs: int) -> None:
     for _ in range(runs):
         assert robot.reset(sp.poses[0]).ok
         res = run_closed_loop(
-            sp.path, PotentialConfig(), robot, sp.renderer, LoopConfig(max_steps=3000),
+            sp.path, ServoConfig(), robot, sp.renderer, LoopConfig(max_steps=3000),
             sp.poses[-1], np.random.default_rng(0),
         )  # fmt: skip
         T = np.asarray(res.rows["timing_ms"])

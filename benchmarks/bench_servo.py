@@ -32,7 +32,7 @@ from servo_fixtures import SMALL_TASK, U_TASK, detect_corners, make_path, pose  
 
 from vismem.control import grad_uv_to_xy, potential_force, visibility_potential  # noqa: E402
 from vismem.geometry import apply_homography, estimate_homography  # noqa: E402
-from vismem.servo.controller import PotentialConfig  # noqa: E402
+from vismem.servo.config import ServoConfig  # noqa: E402
 from vismem.servo.loop import TIMING_PARTS, LoopConfig, run_closed_loop  # noqa: E402
 from vismem.sim.camera import plane_homography  # noqa: E402
 from vismem.sim.robot import FreeCamera, RobotConfig, UR5Robot  # noqa: E402
@@ -69,7 +69,7 @@ def closed_loop(sp, robot_kind: str) -> None:
         last[0] = now
 
     res = run_closed_loop(
-        sp.path, PotentialConfig(), robot, sp.renderer, LoopConfig(max_steps=3000),
+        sp.path, ServoConfig(), robot, sp.renderer, LoopConfig(max_steps=3000),
         sp.poses[-1], np.random.default_rng(0), progress=tick,
     )  # fmt: skip
     T = np.asarray(res.rows["timing_ms"])
@@ -164,7 +164,7 @@ def batch(n: int, seed: int, cases: tuple[str, ...]) -> None:
                 poses.append(pose(p[0], p[1], rng.uniform(0.28, 0.32), yaw_deg=yaw))
             occluder_at = float(rng.uniform(1, 8))
             sp = make_path(poses)
-            cfg, loop = PotentialConfig(), LoopConfig(max_steps=3000)
+            cfg, loop = ServoConfig(), LoopConfig(max_steps=3000)
             K, path = sp.renderer.K.copy(), sp.path
             if case == "noise2":
                 loop = LoopConfig(max_steps=3000, image_noise_sigma_grey=2.0)
@@ -173,7 +173,7 @@ def batch(n: int, seed: int, cases: tuple[str, ...]) -> None:
                 images = [dataclasses.replace(im, K=K.copy()) for im in path.images]
                 path = ImagePath(images, path.pairs, path.meta)
             elif case in ("d*2", "d/2"):
-                cfg = PotentialConfig(plane_distance_m=0.6 if case == "d*2" else 0.15)
+                cfg = ServoConfig(plane_distance_m=0.6 if case == "d*2" else 0.15)
             elif case == "occluder":
                 loop = LoopConfig(max_steps=3000, occluder_start_s=occluder_at)
             ctrl = PotentialController(path, K, cfg)

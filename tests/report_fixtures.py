@@ -44,7 +44,7 @@ HEIGHT_M = 0.30
 DT_S = 0.04
 TIMING_PARTS = ["render", "track", "homographies", "control", "robot"]
 #: what the servo config of the fixture's runs says (keys of vismem.servo.controller's
-#: PotentialConfig; C_free margins left, right, top, bottom of 40 px, as DESIGN.md §3)
+#: servo.perception; C_free margins left, right, top, bottom of 40 px, as DESIGN.md §3)
 SERVO_YAML = {
     "servo": {"k": 0.05, "t": 0.5, "c_free_margin_px": [40.0, 40.0, 40.0, 40.0], "n_m": 20}
 }

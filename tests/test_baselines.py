@@ -21,7 +21,6 @@ from vismem.geometry import (
     twist_exp,
 )
 from vismem.servo.baselines import (
-    BaselineStep,
     IBVSSequentialConfig,
     IBVSSequentialController,
     IBVSSwitchingConfig,
@@ -29,8 +28,9 @@ from vismem.servo.baselines import (
     make_baseline,
     plan_segments,
 )
-from vismem.servo.controller import PotentialConfig, PotentialController
+from vismem.servo.config import ServoConfig
 from vismem.servo.loop import LoopConfig, pose_error, run_closed_loop
+from vismem.servo.record import StepOutput
 from vismem.sim import FreeCamera, plane_homography
 from vismem.stages.plan_path import apply_rotations
 
@@ -52,7 +52,7 @@ def sp_rot(sp):
 
 
 def _run(path, K, poses0, poses_goal, renderer, method, max_steps=3000, cfg=None):
-    shared = PotentialConfig()
+    shared = ServoConfig()
     loop = LoopConfig(max_steps=max_steps)
     ctrl = make_baseline(method, path, K, cfg, shared, loop.dt_s)
     res = run_closed_loop(
@@ -152,20 +152,28 @@ def test_baseline_converges_on_an_easy_path(runs, method):
     assert res.summary["final_error_deg"] <= 0.1
     # the same per-step record as the potential, ending with the shared final law
     out = ctrl.history[-1]
-    assert isinstance(out, BaselineStep)
+    assert isinstance(out, StepOutput)
     assert out.phase == "final" and out.status == "converged"
     assert all(h.phase in ("ibvs", "final") for h in ctrl.history)
+    # the record says what each field means: a segment, no i* and no potential
+    ibvs = [h for h in ctrl.history if h.phase == "ibvs"]
+    assert all(h.i_star == -1 and np.isnan(h.potential) and h.n_attracted == 0 for h in ibvs)
+    assert [h.target for h in ibvs] == [h.segment + 1 for h in ibvs]
+    assert np.array_equal(res.rows["segment"][: len(ibvs)], [h.segment for h in ibvs])
     assert np.isfinite(np.array(res.rows["pp_in_psi0"])).all()
     assert len(res.rows["twist"]) == res.steps
-    # the potential's own steps 1-3 and 7, convergence rule included: the mean of the last
-    # final_hold_steps estimates of X_t within both tolerances
-    assert type(ctrl).perceive is PotentialController.perceive
-    assert type(ctrl).final_step is PotentialController.final_step
-    cfg = ctrl.cfg
-    X = np.mean(ctrl._X, axis=0)
-    assert len(ctrl._X) == cfg.final_hold_steps
-    assert np.linalg.norm(X[:3]) <= cfg.final_tol_translation
-    assert np.degrees(np.linalg.norm(X[3:])) <= cfg.final_tol_rotation_deg
+    # the potential's own perception and final law (parts, not inheritance), convergence
+    # rule included: the mean of the last hold_steps estimates of X_t within both tolerances
+    from vismem.servo.final_law import FinalLaw
+    from vismem.servo.perception import Perception
+
+    assert type(ctrl.perception) is Perception and type(ctrl.final) is FinalLaw
+    assert not any(c.__name__ == "PotentialController" for c in type(ctrl).__mro__)
+    cfg = ctrl.cfg.final
+    X = np.mean(ctrl.final.X, axis=0)
+    assert len(ctrl.final.X) == cfg.hold_steps
+    assert np.linalg.norm(X[:3]) <= cfg.tol_translation
+    assert np.degrees(np.linalg.norm(X[3:])) <= cfg.tol_rotation_deg
 
 
 def test_sequential_reaches_each_intermediate_image_in_turn(sp, runs):
@@ -235,6 +243,16 @@ def test_options_and_names():
 
     with pytest.raises(ConfigError, match="ibvs_switching.switch_min_fraction"):
         from_mapping(IBVSSwitchingConfig, {"switch_min_fraction": 2.0}, "ibvs_switching")
+    # keys of the earlier layout name their new place
+    from vismem.config import Config
+
+    with pytest.raises(ConfigError, match=r"servo.stall_steps moved to servo.progress.stall_steps"):
+        Config({"servo": {"stall_steps": 5}})
+    with pytest.raises(ConfigError, match=r"servo.final_gain moved to servo.final.gain"):
+        Config({"servo": {"final_gain": 1.0}})
+    with pytest.raises(ConfigError, match=r"ibvs_switching.stall_steps moved to servo.progress"):
+        Config({"ibvs_switching": {"stall_steps": 5}})
+    assert Config({"servo": {"progress": {"stall_steps": 5}}}).servo.progress.stall_steps == 5
     assert IBVSSequentialController.method == "ibvs-sequential"
     assert IBVSSwitchingController.method == "ibvs-switching"
 
@@ -242,7 +260,7 @@ def test_options_and_names():
 def test_sequential_plan_waits_while_blind(sp, runs):
     """An occluder hiding the whole image for 1 s: the camera stops, the plan pauses, and the
     run goes on to converge through ψ1 and ψ2 as without it."""
-    shared = PotentialConfig()
+    shared = ServoConfig()
     loop = LoopConfig(
         max_steps=3000, occluder_start_s=2.0, occluder_duration_s=1.0, occluder_width_frac=1.0
     )

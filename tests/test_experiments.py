@@ -23,7 +23,8 @@ import pytest
 from servo_fixtures import make_path, pose
 
 from vismem.servo.baselines import make_baseline
-from vismem.servo.controller import PotentialConfig, PotentialController
+from vismem.servo.config import ServoConfig
+from vismem.servo.controller import PotentialController
 from vismem.servo.loop import LoopConfig, run_closed_loop
 from vismem.sim import FreeCamera
 from vismem.stages.plan_path import apply_rotations
@@ -38,7 +39,7 @@ METHODS = ("potential", "ibvs-sequential", "ibvs-switching")
 
 
 def _run(path, sp, method):
-    shared = PotentialConfig()
+    shared = ServoConfig()
     loop = LoopConfig(max_steps=4000)
     if method == "potential":
         ctrl = PotentialController(path, sp.renderer.K, shared)

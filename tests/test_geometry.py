@@ -449,8 +449,14 @@ def test_slerp_and_pose_interpolation():
         path = slerp_rotation(R0, R1, np.linspace(0, 1, 5))
         assert path.shape == (5, 3, 3) and np.allclose(path[2], mid)
     R, t = so3_exp(np.array([0.1, 0.4, -0.2])), np.array([0.2, -0.1, 0.3])
-    R_s, t_s = interpolate_pose_scaled(R, t, 0.25)
+    R_s, t_s = interpolate_pose_scaled(theta_u(R), t, 0.25)
     assert np.allclose(t_s, 0.25 * t)
     assert np.allclose(theta_u(R_s), 0.25 * theta_u(R))
-    assert np.allclose(interpolate_pose_scaled(R, t, 1.0)[0], R)
-    assert np.allclose(interpolate_pose_scaled(R, t, 0.0)[0], np.eye(3))
+    assert np.allclose(interpolate_pose_scaled(theta_u(R), t, 1.0)[0], R)
+    assert np.allclose(interpolate_pose_scaled(theta_u(R), t, 0.0)[0], np.eye(3))
+    # a half turn the other way round ends at the same rotation, through the other side
+    tu = np.array([0.0, 0.0, np.pi])
+    R_a = interpolate_pose_scaled(tu, t, 0.5)[0]
+    R_b = interpolate_pose_scaled(-tu, t, 0.5)[0]
+    assert np.allclose(interpolate_pose_scaled(-tu, t, 1)[0], interpolate_pose_scaled(tu, t, 1)[0])
+    assert np.allclose(R_a.T @ R_b, np.diag([-1.0, -1.0, 1.0]))

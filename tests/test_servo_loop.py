@@ -9,20 +9,25 @@ import numpy as np
 import pytest
 from servo_fixtures import SMALL_TASK, U_TASK, make_path, pose
 
-from vismem.servo.controller import PotentialConfig, PotentialController, appearance_ok
+from vismem.options import from_mapping
+from vismem.servo.config import ServoConfig
+from vismem.servo.controller import PotentialController
 from vismem.servo.loop import LoopConfig, pose_error, run_closed_loop
+from vismem.servo.perception import appearance_ok
 from vismem.sim.camera import look_down_pose, plane_homography
 from vismem.sim.robot import FreeCamera
 
-N_M = PotentialConfig().n_m
+N_M = ServoConfig().perception.n_m
 #: the paper's law as printed: plain weights, no appearance term, no grazing rule
-NAIVE = dict(
-    dof_weights=(1.0,) * 6,
-    appearance_gain=0.0,
-    min_local_scale=0.0,
-    max_local_scale=1e9,
-    min_anisotropy=0.0,
-)
+NAIVE = {
+    "potential": {"dof_weights": [1.0] * 6, "appearance_gain": 0.0},
+    "perception": {"min_local_scale": 0.0, "max_local_scale": 1e9, "min_anisotropy": 0.0},
+}
+
+
+def servo(**sections) -> ServoConfig:
+    """A ServoConfig with some keys of its subsections changed (as a config file would)."""
+    return from_mapping(ServoConfig, sections, "servo")
 
 
 @cache
@@ -39,7 +44,7 @@ def _run(sp, cfg=None, robot=None, loop=None):
     robot = robot or FreeCamera(sp.poses[0])
     outs = []
     res = run_closed_loop(
-        sp.path, cfg or PotentialConfig(), robot, sp.renderer, loop or LoopConfig(max_steps=1500),
+        sp.path, cfg or ServoConfig(), robot, sp.renderer, loop or LoopConfig(max_steps=1500),
         sp.poses[-1], np.random.default_rng(0), progress=lambda k, o: outs.append(o),
     )  # fmt: skip
     return res, outs
@@ -64,7 +69,7 @@ def _check_converged(res, outs, sp):
     # the final law starts only near the goal: ψN mostly in view, or nothing left to attract
     k, dist = _switch(res, outs, sp)
     o = outs[k]
-    assert o.overlap_N >= PotentialConfig().final_switch_overlap or o.n_attracted == 0
+    assert o.overlap_N >= ServoConfig().final.switch_overlap or o.n_attracted == 0
     assert dist < 0.2
 
 
@@ -95,7 +100,7 @@ def test_stall_naive_choice_stops_fix_converges():
     """DESIGN.md §3 'Stall': ψ0 and ψ2 share nothing; once M_0 is inside C_free the naive
     law has no force. Attracting the next set, predicted by composition, removes it."""
     sp = _path("line")
-    res, outs = _run(sp, PotentialConfig(next_set_min_outside=0))
+    res, outs = _run(sp, servo(potential={"next_set_min_outside": 0}))
     assert not res.converged
     assert res.reason.startswith("stall")
     assert res.summary["path_length_m"] < 0.05  # the camera never left ψ0
@@ -107,7 +112,7 @@ def test_stall_naive_choice_stops_fix_converges():
 
 def test_visibility_rule_rejects_grazing_views():
     sp = _path("small")
-    cfg = PotentialConfig()
+    cfg = ServoConfig().perception
     K = sp.renderer.K
     im = sp.path.images[1]
     w_T_i = sp.poses[1]
@@ -136,7 +141,7 @@ def test_grazing_views_naive_law_switches_far_fix_switches_near():
     far photos, and the final law then starts half a metre from the goal; with the visibility
     rule, the costlier tilt/height motions and the appearance term it starts near ψN."""
     sp = _path("u")
-    res, outs = _run(sp, PotentialConfig(**NAIVE))
+    res, outs = _run(sp, servo(**NAIVE))
     _, dist = _switch(res, outs, sp)
     assert dist > 0.3
     assert res.summary["max_tilt_deg"] > 20.0
@@ -176,7 +181,7 @@ def test_occluder_crossing_the_image_is_survived():
 
 def test_blank_images_fail_as_lost():
     sp = _path("small")
-    ctrl = PotentialController(sp.path, sp.renderer.K, PotentialConfig(max_blind_steps=5))
+    ctrl = PotentialController(sp.path, sp.renderer.K, servo(perception={"max_blind_steps": 5}))
     blank = np.full((480, 640), 128, np.uint8)
     out = None
     for _ in range(10):
@@ -222,17 +227,17 @@ def test_summary_reads_min_visible_over_the_steps_with_the_view():
 
 
 def test_perceive_is_the_front_end_of_step():
-    """The public steps 1-3 (perceive) of a fresh controller see what its step sees."""
+    """A fresh controller's perception part sees what its step sees."""
     sp = _path("small")
     img = sp.renderer.render(sp.poses[0])
-    a = PotentialController(sp.path, sp.renderer.K, PotentialConfig())
-    b = PotentialController(sp.path, sp.renderer.K, PotentialConfig())
-    p = a.perceive(img)
+    a = PotentialController(sp.path, sp.renderer.K, ServoConfig()).perception
+    b = PotentialController(sp.path, sp.renderer.K, ServoConfig())
+    p = a.perceive(img, 0, False)
     out = b.step(img)
     assert not p.blind and p.visible.shape == (len(a.trk_g), sp.path.N + 1)
     assert np.array_equal(p.V_sizes, out.V_sizes)
     assert int(p.visible_in_M[out.i_star]) == out.n_visible_selected >= N_M
-    assert np.array_equal(a.trk_uv, b.trk_uv) and np.array_equal(a.H_src, out.H_source)
+    assert np.array_equal(a.trk_uv, b.perception.trk_uv) and np.array_equal(a.H_src, out.H_source)
     blank = np.full_like(img, 128)
-    q = a.perceive(blank)
+    q = a.perceive(blank, 0, False)
     assert q.blind and q.visible.shape == (0, sp.path.N + 1) and not np.any(a.H_src)

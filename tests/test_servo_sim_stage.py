@@ -32,7 +32,7 @@ def servo(ws, *args):
 def _check_converged_run(ws, robot):
     from vismem.config import load_config
 
-    n_m = load_config(PAPER_CONFIG).servo.n_m
+    n_m = load_config(PAPER_CONFIG).servo.perception.n_m
     rec = read_run(ws / "runs" / "paper" / "potential.h5")
     s = rec.summary
     assert s["converged"] and s["robot"] == robot

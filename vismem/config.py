@@ -29,7 +29,11 @@ SECTIONS: dict[str, tuple[str, str, str]] = {
     "index": ("vismem.retrieval", "IndexConfig", "the k-NN voting retrieval index"),
     "plan": ("vismem.stages.plan_path", "PlanConfig", "linking request images, the path"),
     "task": ("vismem.stages.plan_path", "TaskConfig", "the simulated task's initial/desired views"),
-    "servo": ("vismem.servo.controller", "PotentialConfig", "the visibility-potential controller"),
+    "servo": (
+        "vismem.servo.config",
+        "ServoConfig",
+        "the servo controller: perception, the potential and final laws, the stall rule",
+    ),
     "ibvs_sequential": (
         "vismem.servo.baselines",
         "IBVSSequentialConfig",

@@ -111,17 +111,37 @@ def potential_force(
     mu: float,
     relative: bool = True,
     weights: np.ndarray | None = None,
+    J: np.ndarray | None = None,
 ) -> np.ndarray:
     """Scaled twist (v/d, ω) = -ε L⁺ ∇V, L = [S Q] of the points ``xy`` (n, 2), ρ = Z/d (n,).
 
-    ``mu = 0`` gives the plain (Moore–Penrose) pseudo-inverse, kept for tests;
-    otherwise :func:`damped_pinv` with ``weights``.
+    ``mu = 0`` gives the plain (Moore–Penrose) pseudo-inverse, otherwise
+    :func:`damped_pinv` with ``weights``. With a robot Jacobian ``J`` (6×m, scaled twist =
+    J u) the result is the robot command u = -ε (L J)⁺ ∇V instead.
     """
     L = interaction_matrix_scaled(np.asarray(xy, float), np.asarray(rho, float))
+    if J is not None:
+        L = L @ J
     gvec = np.asarray(grad_xy, float).reshape(-1)
     if mu <= 0:
         return -eps * (np.linalg.pinv(L) @ gvec)
     return -eps * (damped_pinv(L, mu, relative, weights) @ gvec)
+
+
+def scaled_jacobian(J_r: np.ndarray, d_hat: float) -> np.ndarray:
+    """The robot Jacobian for scaled twists: (v/d, ω) = J_s u when the metric camera twist
+    (v, ω) = ``J_r`` u and d = ``d_hat`` (the rows of v divided by d̂)."""
+    J_s = np.array(J_r, float)
+    J_s[:3] /= d_hat
+    return J_s
+
+
+def through_robot(twist_s: np.ndarray, J_s: np.ndarray | None) -> np.ndarray:
+    """The robot command u whose scaled camera twist J_s u is nearest ``twist_s`` (least
+    squares, J_s⁺ twist_s); the twist itself for a 6-DOF camera (``J_s`` None)."""
+    if J_s is None:
+        return np.asarray(twist_s, float)
+    return np.linalg.pinv(J_s) @ np.asarray(twist_s, float)
 
 
 def appearance_twist(R: np.ndarray, t_over_d: np.ndarray, n: np.ndarray, gain: float) -> np.ndarray:
@@ -175,16 +195,23 @@ def decompose_with_normal(H: np.ndarray, n: np.ndarray) -> tuple[np.ndarray, np.
 def ibvs_twist(
     xy: np.ndarray,
     xy_star: np.ndarray,
-    Z_or_rho: np.ndarray,
+    Z_or_rho: np.ndarray | None,
     gain: float,
     mu: float = 0.0,
+    L: np.ndarray | None = None,
+    J: np.ndarray | None = None,
 ) -> np.ndarray:
     """Classical IBVS v = -λ L⁺ (s - s*) with L = [S Q] at the current points.
 
     With depths Z the twist is metric; with ρ = Z / d it is the scaled twist
-    (v / d, ω). ``mu > 0`` uses :func:`damped_pinv` (relative damping).
+    (v / d, ω). ``mu > 0`` uses :func:`damped_pinv` (relative damping). An interaction
+    matrix ``L`` built otherwise (at s*, or a mean) replaces the one at the current points;
+    with a robot Jacobian ``J`` (twist = J u) the result is u = -λ (L J)⁺ (s - s*).
     """
-    L = interaction_matrix_scaled(np.asarray(xy, float), np.asarray(Z_or_rho, float))
+    if L is None:
+        L = interaction_matrix_scaled(np.asarray(xy, float), np.asarray(Z_or_rho, float))
+    if J is not None:
+        L = L @ J
     e = (np.asarray(xy, float) - np.asarray(xy_star, float)).reshape(-1)
     Lp = damped_pinv(L, mu) if mu > 0 else np.linalg.pinv(L)
     return -gain * (Lp @ e)

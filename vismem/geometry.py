@@ -562,15 +562,16 @@ def slerp_rotation(R0: np.ndarray, R1: np.ndarray, s: float | np.ndarray) -> np.
 
 
 def interpolate_pose_scaled(
-    R: np.ndarray, t_over_d: np.ndarray, s: float
+    theta_u_ab: np.ndarray, t_over_d: np.ndarray, s: float
 ) -> tuple[np.ndarray, np.ndarray]:
-    """An intermediate frame between a (s = 0) and b (s = 1), given ``a_R_b``, ``a_t_b/d_b``.
+    """An intermediate frame between a (s = 0) and b (s = 1), given θu of the rotation from
+    a to b (either way round of a half turn) and ``a_t_b/d_b``.
 
-    Returns ``(a_R_s, a_t_s / d_b)``: geodesic rotation ``exp(s θu(a_R_b))`` and
+    Returns ``(a_R_s, a_t_s / d_b)``: geodesic rotation ``exp(s θu)`` and
     straight-line translation ``s · a_t_b/d_b`` (the "temporal decomposition"
     of the collineation used by the paper's baseline [18]). The homography the
     intermediate camera would see is then ``s_H_b = s_R_b + (s_t_b/d_b) n_bᵀ``
     with ``s_R_b = a_R_sᵀ a_R_b`` and ``s_t_b = a_R_sᵀ (a_t_b − a_t_s)``.
     """
-    R_s = so3_exp(float(s) * theta_u(R))
+    R_s = so3_exp(float(s) * np.asarray(theta_u_ab, float))
     return R_s, float(s) * np.asarray(t_over_d, float)

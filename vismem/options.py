@@ -141,6 +141,9 @@ def from_mapping(cls: type, data: Any, where: str = "") -> Any:
     unknown = sorted(set(data) - set(fields))
     if unknown:
         key = f"{where}.{unknown[0]}" if where else str(unknown[0])
+        moved = getattr(cls, "MOVED_KEYS", {}).get(unknown[0])
+        if moved:
+            raise ConfigError(f"{key} moved to {moved} (the config follows the parts now).")
         raise ConfigError(
             f"{key}: unknown key. Known keys of {label}: {', '.join(sorted(fields))}."
         )

@@ -28,20 +28,27 @@ SCHEMA = "vismem.run"
 #: per-step datasets: name → meaning (T = number of steps, N + 1 = path images)
 STEP_KEYS: dict[str, str] = {
     "t_s": "(T,) time since the start, s",
-    "phase": "(T,) int8: 0 potential (paper §III-B.1–6), 1 final 2.5D law (§III-B.7)",
-    "i_star": "(T,) int: index of the selected matching set M_{i*} (-1 in the final phase)",
+    "phase": "(T,) int8: 0 the method's own law (potential §III-B.1–6, or IBVS), 1 final "
+    "2.5D law (§III-B.7)",
+    "i_star": "(T,) int: the potential's selected matching set M_{i*} (-1 in the final phase "
+    "and for the baselines)",
+    "segment": "(T,) int: a baseline's segment i, servoing M_i towards ψ{i+1} (-1 in the final "
+    "phase and for the potential)",
+    "target": "(T,) int: the path image the law drives towards (ψ{i*+1}, ψ{i+1}; N in the "
+    "final phase)",
     "n_tracked": "(T,) int: tracked points in the image",
     "visible_per_image": "(T, N+1) int: |V_i|, visible points of each path image",
     "H_source": "(T, N+1) int8: how t_H_i was obtained: 0 none, 1 direct, 2 composed",
-    "visible_selected": "(T,) int: visible points of M_{i*} (of M_{N-1} in the final phase)",
-    "potential": "(T,) the visibility potential V (pixels)",
+    "visible_selected": "(T,) int: visible points of the set the law drives: M_{i*}, a "
+    "baseline's servoed points of M_i, M_{N-1}'s points in ψN in the final phase",
+    "potential": "(T,) the visibility potential V (pixels); NaN for the baselines",
     "final_error": "(T,) |X_t| of the 2.5D law (t/d and θu stacked), NaN before the switch",
     "twist": "(T, 6) commanded camera twist (v [m/s], ω [rad/s]) in the camera frame",
     "pp_in_psi0": "(T, 2) principal point of ψt in ψ0's pixels via estimated homographies",
     "q": "(T, 6) joint positions, rad (ur5 only)",
     "timing_ms": "(T, K) time of each part of the step, ms (names in attr timing_parts)",
     "tilt_est_deg": "(T,) tilt of the optical axis from the plane normal, from t_H_i (images)",
-    "n_attracted": "(T,) points attracted by the potential (outside C_free)",
+    "n_attracted": "(T,) points attracted by the potential (outside C_free); 0 for the baselines",
 }
 
 #: summary attributes every run carries (the ``--json`` run record)

@@ -202,13 +202,14 @@ def servo_params(run: RunRecord, size: tuple[int, int]) -> tuple[float, float, t
     """(k, t, C_free = (u_m, u_M, v_m, v_M), where they came from) for Fig. 3 and the animation.
 
     Looked up in the run's attributes (``C_free``, ``potential_k``, ``potential_t``), then in
-    the ``servo`` section of its stored config (``k``, ``t``, ``C_free`` or a margin key
-    such as ``C_free_margin_px``), else the defaults k = 0.05, t = 0.5, margin 40 px.
+    the ``servo`` section of its stored config or its parts' subsections (``k``, ``t``,
+    ``C_free`` or a margin key such as ``C_free_margin_px``), else the defaults k = 0.05,
+    t = 0.5, margin 40 px.
     """
     w, h = size
     cfg = _stored_config(run)
     sections = [cfg.get(s) for s in ("servo", "potential", "control")]
-    sections = [s for s in sections if isinstance(s, dict)]
+    sections = [s for s in sections if isinstance(s, dict)] + servo_subsections(cfg)
 
     def lookup(keys, attr_keys=()):
         for key in attr_keys:
@@ -252,11 +253,22 @@ def servo_params(run: RunRecord, size: tuple[int, int]) -> tuple[float, float, t
     return float(k), float(t), tuple(float(c) for c in C), source
 
 
+def servo_subsections(cfg: dict) -> list[dict]:
+    """The parts' subsections of a stored ``servo`` section (perception, potential, final):
+    where k, t, the C_free margins and N_M live since the servo config follows its parts."""
+    servo = cfg.get("servo")
+    if not isinstance(servo, dict):
+        return []
+    subs = (servo.get(k) for k in ("perception", "potential", "final"))
+    return [s for s in subs if isinstance(s, dict)]
+
+
 def lookup_int(run: RunRecord, keys) -> int | None:
     """The first integer under one of ``keys`` in the run's attributes, then in the ``servo``
-    (or ``potential``) section of its stored config; None if there is none."""
+    section (or its parts' subsections, or ``potential``) of its stored config; None if
+    there is none."""
     cfg = _stored_config(run)
-    for sec in (run.extra, cfg.get("servo"), cfg.get("potential")):
+    for sec in (run.extra, cfg.get("servo"), cfg.get("potential"), *servo_subsections(cfg)):
         if isinstance(sec, dict):
             for key in keys:
                 v = sec.get(key)

@@ -1,19 +1,15 @@
 """The paper's two baselines (§IV-A): image-based visual servoing along the image path.
 
-Both share the proposed controller's front end, so that the three methods see
-the same thing: the same KLT tracking with forward–backward check, the same
-homographies ``t_G_i`` (direct from ≥ N_h tracked points, else composed), the
-same predicted entries refined on their path image, the same C_free and
-visibility rule, and the same final convergence to ψN (the 2.5D law of
-:func:`vismem.control.final_law` on ``t_H_N`` with the potential's gain,
-tolerances and convergence rule: the mean of the last ``final_hold_steps``
-estimates of X_t within both tolerances). They are subclasses of
-:class:`~vismem.servo.controller.PotentialController` that call its public steps
-— :meth:`~vismem.servo.controller.PotentialController.perceive` (steps 1–3) and
-:meth:`~vismem.servo.controller.PotentialController.final_step` (step 7) — and
-replace its steps 4–6 (i*, potential, force) by IBVS towards the path images;
-every front-end option is read from the
-:class:`~vismem.servo.controller.PotentialConfig` passed as ``shared``.
+Both are compositions of the proposed controller's parts
+(:class:`~vismem.servo.controller.ServoParts`), so that the three methods see the
+same thing and end the same way: the same :class:`~vismem.servo.perception.Perception`
+(KLT tracking with forward–backward check, homographies ``t_G_i`` direct from ≥ N_h
+tracked points or composed, predicted entries refined on their path image, C_free and
+the visibility rule), the same :class:`~vismem.servo.final_law.FinalLaw` with its one
+switch rule and convergence rule (the mean of the last ``final.hold_steps`` estimates of
+X_t within both tolerances), and the same :class:`~vismem.servo.progress.Progress`
+stall detector, all configured by the ``servo`` section; only the law before the final
+one is theirs: IBVS towards the path images instead of i*, the potential and its force.
 
 ``ibvs-sequential`` (:class:`IBVSSequentialController`, the paper's reference
 [18]). Offline, each ``i_H_{i+1}`` of the path is decomposed into
@@ -38,9 +34,9 @@ experiment B — by making them.
 baseline). IBVS drives the tracked points of M_i to their positions in ψ{i+1}
 (no plan, no feed-forward); as soon as enough points of M_{i+1} (those that
 define the next servoing) are visible it switches to ψ{i+2}. On the last set it
-servoes towards ψN until the potential's final-law condition holds (ψN's
-border overlaps the image enough, ≥ ``final_switch_min_points`` points of ψN,
-``t_H_N`` direct), then the 2.5D law. Plain IBVS has the classic behaviour on
+servoes towards ψN until the final law's switch rule holds (ψN's border overlaps
+the image enough, ≥ ``final.switch_min_points`` points of ψN, ``t_H_N`` direct), then
+the 2.5D law. Plain IBVS has the classic behaviour on
 a rotation of 180° about the optical axis: the points head straight for their
 targets through the image centre and the camera retreats along its axis
 instead of turning. That is recorded as the failure it causes (``lost`` when
@@ -53,54 +49,65 @@ decomposition of the current ``t_H_{i+1}`` (paper eq. 1), the classic
 The scaled twist is made metric with the configured plane distance d̂, as for
 the potential. Neither controller reads simulator ground truth.
 
-Per-step record: the same :class:`~vismem.servo.controller.StepOutput` as the
-potential (``phase`` = ``"ibvs"`` then ``"final"``, ``i_star`` = the segment i,
-``potential`` NaN, ``n_visible_selected`` = the points servoed,
-``attracted_uv`` = their desired positions s* in pixels), extended as
-:class:`BaselineStep` by the IBVS error, the plan fraction σ and the segment's
-target.
+Per-step record: the same :class:`~vismem.servo.record.StepOutput` as the
+potential (``phase`` = ``"ibvs"`` then ``"final"``, ``segment`` = i, ``target`` =
+i + 1, ``i_star`` -1, ``potential`` NaN, ``n_visible_selected`` = the points servoed,
+``target_uv`` = their desired positions s* in pixels, ``ibvs_error_px``, and for
+ibvs-sequential the plan fraction ``plan_sigma``).
 """
 
 from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, fields
-from typing import Literal
+from dataclasses import dataclass
+from typing import ClassVar, Literal
 
 import numpy as np
 
-from vismem.control import damped_pinv
+from vismem.control import ibvs_twist, through_robot
 from vismem.geometry import (
-    decompose_homography,
     interaction_matrix_scaled,
     normalised_to_pixel,
     pixel_to_normalised,
     rho_ratios,
-    so3_exp,
-    theta_u,
 )
 from vismem.log import logger
 from vismem.options import option
 from vismem.path import ImagePath
-from vismem.servo.controller import (
-    H_DIRECT,
-    PotentialConfig,
-    PotentialController,
-    StepOutput,
-    plane_tilt_deg,
-)
+from vismem.servo.config import ServoConfig
+from vismem.servo.controller import ServoController
+from vismem.servo.ibvs_plan import HALF_TURN_TIE_RAD, Segment, plan_segments, profile
+from vismem.servo.perception import PerceptionRecord
+from vismem.servo.record import StepOutput
+
+__all__ = [
+    "BASELINES",
+    "HALF_TURN_TIE_RAD",
+    "IBVSSequentialConfig",
+    "IBVSSequentialController",
+    "IBVSSwitchingConfig",
+    "IBVSSwitchingController",
+    "Segment",
+    "make_baseline",
+    "plan_segments",
+]
 
 Interaction = Literal["current", "desired", "mean"]
 
-#: rotations within this of a half turn may be planned either way round (rad)
-HALF_TURN_TIE_RAD = math.radians(1.0)
+#: the stall rule is the shared one now
+MOVED_STALL_KEYS = {
+    "stall_steps": "servo.progress.stall_steps",
+    "stall_min_progress": "servo.progress.stall_min_progress",
+}
 
 
 # --------------------------------------------------------------------------- options
 @dataclass(frozen=True)
 class IBVSSequentialConfig:
     """``ibvs-sequential``: planned trajectory between consecutive path images, tracked by IBVS."""
+
+    MOVED_KEYS: ClassVar[dict[str, str]] = MOVED_STALL_KEYS
 
     gain: float = option(1.0, doc="λ of the IBVS feedback -λ L⁺ (s - s*(τ))", unit="1/s", min=0.0)
     damping: float = option(
@@ -141,23 +148,18 @@ class IBVSSequentialConfig:
         2, doc="consecutive steps within reach_tol_px to count ψ_{i+1} as reached", min=1
     )
     min_points: int = option(
-        6, doc="fewer servoed points than this for max_blind_steps steps: fail 'lost'", min=4
-    )
-    stall_steps: int = option(
-        100,
-        doc="fail 'stall' after this many steps past the plan without the error falling",
-        min=1,
-    )
-    stall_min_progress: float = option(
-        0.01,
-        doc="progress = the error falls below (1 - this) of its value at the last progress",
-        min=0.0,
+        6,
+        doc="fewer servoed points than this for servo.perception.max_blind_steps steps: "
+        "fail 'lost'",
+        min=4,
     )
 
 
 @dataclass(frozen=True)
 class IBVSSwitchingConfig:
     """``ibvs-switching``: IBVS to the next path image, switching early to the one after."""
+
+    MOVED_KEYS: ClassVar[dict[str, str]] = MOVED_STALL_KEYS
 
     gain: float = option(1.0, doc="λ of the IBVS law -λ L⁺ (s - s*)", unit="1/s", min=0.0)
     damping: float = option(
@@ -186,211 +188,92 @@ class IBVSSwitchingConfig:
         max=1.0,
     )
     min_points: int = option(
-        6, doc="fewer servoed points than this for max_blind_steps steps: fail 'lost'", min=4
+        6,
+        doc="fewer servoed points than this for servo.perception.max_blind_steps steps: "
+        "fail 'lost'",
+        min=4,
     )
-    stall_steps: int = option(
-        100,
-        doc="fail 'stall' after this many steps without the error falling or a switch",
-        min=1,
-    )
-    stall_min_progress: float = option(
-        0.01,
-        doc="progress = the error falls below (1 - this) of its value at the last progress",
-        min=0.0,
-    )
-
-
-# --------------------------------------------------------------------------- record
-@dataclass
-class BaselineStep(StepOutput):
-    """A baseline's :class:`StepOutput` plus what IBVS did."""
-
-    #: RMS distance of the servoed points to their desired positions s*, pixels
-    ibvs_error_px: float = math.nan
-    #: planned fraction σ of the current segment (ibvs-sequential; NaN otherwise)
-    plan_sigma: float = math.nan
-    #: the path image the IBVS is driving to (i + 1), N in the final phase
-    target: int = -1
-
-
-# --------------------------------------------------------------------------- plan
-@dataclass(frozen=True)
-class Segment:
-    """The planned motion from ψi (σ = 0) to ψ{i+1} (σ = 1), from ``i_H_{i+1}`` alone."""
-
-    R: np.ndarray  #: i_R_{i+1}
-    t_over_d: np.ndarray  #: i_t_{i+1} / d_{i+1}
-    n: np.ndarray  #: n_{i+1}, plane normal in ψ{i+1}'s frame
-    theta_u: np.ndarray  #: θu of i_R_{i+1}
-    duration_s: float
-
-    def frame(self, sigma: float) -> tuple[np.ndarray, np.ndarray]:
-        """The planned frame F_s: ``(i_R_s, i_t_s / d)``."""
-        return so3_exp(sigma * self.theta_u), sigma * self.t_over_d
-
-    def s_H_b(self, sigma: float) -> np.ndarray:
-        """Euclidean homography from ψ{i+1} into the planned frame F_s."""
-        R_s, t_s = self.frame(sigma)
-        sRb = R_s.T @ self.R
-        stb = R_s.T @ (self.t_over_d - t_s)
-        return sRb + np.outer(stb, self.n)
-
-    def rho(self, sigma: float, xy_s: np.ndarray) -> np.ndarray:
-        """ρ = Z / d_{i+1} of points seen at ``xy_s`` in the planned frame F_s (eq. 1)."""
-        R_s, t_s = self.frame(sigma)
-        sRb = R_s.T @ self.R
-        n_s = sRb @ self.n
-        stb = R_s.T @ (self.t_over_d - t_s)
-        return (1.0 + float(n_s @ stb)) / (xy_s @ n_s[:2] + n_s[2])
-
-    def twist(self, sigma: float, sigma_dot: float) -> np.ndarray:
-        """Scaled body twist (v/d, ω) of F_s for dσ/dτ = ``sigma_dot``."""
-        R_s, _ = self.frame(sigma)
-        return sigma_dot * np.r_[R_s.T @ self.t_over_d, self.theta_u]
-
-
-def plan_segments(
-    path: ImagePath,
-    d_hat_m: float,
-    linear_speed_mps: float,
-    angular_speed_deg_s: float,
-    min_duration_s: float,
-    normal_hint=(0.0, 0.0, 1.0),
-) -> list[Segment]:
-    """The planned segments of ``ibvs-sequential`` (the paper's reference [18]).
-
-    Each ``i_H_{i+1}`` is decomposed (visibility test on the points of M_i in
-    both images, normal nearest the hint); the duration is the longest of the
-    translation ``|t/d| d̂`` at ``linear_speed_mps``, the rotation angle at
-    ``angular_speed_deg_s`` and ``min_duration_s``. A rotation of (within 1° of) a half
-    turn is planned the way round that unwinds the turn about the optical axis planned
-    so far: past a view rotated by 180° the camera turns back rather than on, since a
-    UR5's wrist has a range of ±2π.
-    """
-    segs = []
-    w = math.radians(angular_speed_deg_s)
-    turned = 0.0  # planned turn about the optical axis so far, rad
-    for i, pr in enumerate(path.pairs):
-        a, b = path.images[i], path.images[i + 1]
-        xy_a = pixel_to_normalised(a.K, a.points_uv[np.asarray(pr.idx_i, np.int64)])
-        xy_b = pixel_to_normalised(b.K, b.points_uv[np.asarray(pr.idx_ip1, np.int64)])
-        dec = decompose_homography(pr.i_H_ip1, xy_b, normal_hint, xy_a)
-        tu = theta_u(dec.R)
-        theta = float(np.linalg.norm(tu))
-        if theta > math.pi - HALF_TURN_TIE_RAD:
-            # a half turn can go either way round (exactly so for experiment B's images):
-            # take the way that unwinds the turns planned so far, so that a wrist with a
-            # limited range (UR5: ±2π) does not wind up over the path
-            other = tu * (1.0 - 2.0 * math.pi / theta)
-            if abs(turned + other[2]) < abs(turned + tu[2]):
-                tu = other
-        turned += float(tu[2])
-        T = max(
-            float(np.linalg.norm(dec.t_over_d)) * d_hat_m / linear_speed_mps,
-            float(np.linalg.norm(tu)) / w,
-            min_duration_s,
-        )
-        segs.append(Segment(dec.R, np.asarray(dec.t_over_d, float), dec.n, tu, T))
-    return segs
-
-
-def _profile(kind: str, x: float) -> tuple[float, float]:
-    """σ and dσ/dx of the time law on x = τ / T ∈ [0, 1]."""
-    x = min(max(x, 0.0), 1.0)
-    if kind == "linear":
-        return x, 1.0 if x < 1.0 else 0.0
-    return x * x * (3.0 - 2.0 * x), 6.0 * x * (1.0 - x)
 
 
 # --------------------------------------------------------------------------- the shared part
-class _IBVSAlongPath(PotentialController):
-    """Front end of the potential (tracking, homographies, entries), IBVS instead of steps 4-6."""
+class _IBVSAlongPath(ServoController):
+    """The servo's shared parts with an IBVS law towards the path images instead of the
+    potential (the two baselines differ only in :meth:`_path_phase`)."""
 
     method = "ibvs"
+    first_phase = "ibvs"
 
     def __init__(
         self,
         path: ImagePath,
         K_camera: np.ndarray,
         cfg,
-        shared: PotentialConfig | None = None,
+        shared: ServoConfig | None = None,
+        J_r: np.ndarray | None = None,
     ):
-        super().__init__(path, K_camera, shared or PotentialConfig())
+        super().__init__(path, K_camera, shared or ServoConfig(), J_r)
         self.bcfg = cfg
-        # the shared machinery keys its path-phase behaviour on "potential"; the record says
-        # "ibvs" (see _out)
         #: current segment i: servo M_i towards ψ{i+1}
         self.segment = 0
-        self._stall_rank = -1
-        self._stall_ref = np.inf
-        self._stall_count = 0
         self._few = 0
         #: (segment, step it started, step ψ{i+1} was reached or -1)
         self.segment_log: list[list[int]] = [[0, 0, -1]]
 
-    def _servo_points(self, vis: np.ndarray, i: int) -> tuple[np.ndarray, np.ndarray]:
-        """Tracked rows of M_i's points visible as points of ψ{i+1}, and their rows in ψ{i+1}."""
-        m = vis[:, i + 1] & self.in_M[i, self.trk_g]
-        rows = np.flatnonzero(m)
-        return rows, self.pos[i + 1, self.trk_g[rows]]
-
     # -------------------------------------------------------------- IBVS
     def _ibvs(
-        self, j: int, rows: np.ndarray, xy_star: np.ndarray, rho_star: np.ndarray | None
+        self,
+        j: int,
+        rows: np.ndarray,
+        xy_star: np.ndarray,
+        rho_star: np.ndarray | None,
     ) -> tuple[np.ndarray, float]:
-        """Scaled twist -λ L⁺ (x - x*) for tracked ``rows`` towards normalised ``xy_star``.
+        """Command -λ (L J_s)⁺ (x - x*) for tracked ``rows`` towards normalised ``xy_star``.
 
-        Returns (twist (v/d, ω), RMS error in pixels). ρ of the current points
-        comes from the decomposition of ``t_H_j``.
+        Returns (u, the scaled twist (v/d, ω) for a 6-DOF camera; RMS error in pixels). ρ of
+        the current points comes from the decomposition of ``t_H_j``.
         """
-        c = self.bcfg
-        xy = pixel_to_normalised(self.K, self.trk_uv[rows])
+        c, per = self.bcfg, self.perception
+        xy = pixel_to_normalised(per.K, per.trk_uv[rows])
         e = xy - xy_star
-        err_px = float(np.sqrt(np.mean(np.sum((e * self.K[[0, 1], [0, 1]]) ** 2, axis=1))))
+        err_px = float(np.sqrt(np.mean(np.sum((e * per.K[[0, 1], [0, 1]]) ** 2, axis=1))))
         kind = c.interaction
         if rho_star is None or not np.all(np.isfinite(rho_star)):
             kind = "current"
         L = None
         if kind in ("current", "mean"):
-            dec = self.decompose(j)
+            dec = per.decompose(j)
             rho = rho_ratios(dec, xy)
             if np.all(np.isfinite(rho)) and np.all(rho > 0):
                 L = interaction_matrix_scaled(xy, rho)
             elif rho_star is not None:
                 kind = "desired"
             else:
-                return np.zeros(6), err_px
+                return self._zero(), err_px
         if kind in ("desired", "mean"):
             Ls = interaction_matrix_scaled(xy_star, rho_star)
             L = Ls if L is None or kind == "desired" else 0.5 * (L + Ls)
-        Lp = damped_pinv(L, c.damping) if c.damping > 0 else np.linalg.pinv(L)
-        return -c.gain * (Lp @ e.reshape(-1)), err_px
+        u = ibvs_twist(xy, xy_star, None, c.gain, c.damping, L=L, J=self.parts.J_s)
+        return u, err_px
 
-    def _tilt(self, j: int) -> float:
-        if self.G[j] is None:
-            return math.nan
-        return plane_tilt_deg(self.decompose(j))
+    def _zero(self) -> np.ndarray:
+        J_s = self.parts.J_s
+        return np.zeros(6 if J_s is None else J_s.shape[1])
 
-    # -------------------------------------------------------------- step 7 (shared)
     def _enter_final(self) -> None:
         self.phase = "final"
         self.segment = self.N - 1
-        self._stall_rank, self._stall_ref, self._stall_count = -1, np.inf, 0
+        self.progress.reset()
         logger.debug("%s step %d: final 2.5D law", self.method, self.k)
 
     # -------------------------------------------------------------- failures
     def _stall(self, rank: int, value: float, what: str) -> None:
-        c = self.bcfg
-        if rank > self._stall_rank or value < self._stall_ref * (1.0 - c.stall_min_progress):
-            self._stall_rank, self._stall_ref, self._stall_count = rank, value, 0
-            return
-        self._stall_count += 1
-        if self._stall_count >= c.stall_steps and self.status == "running":
+        self.progress.update(rank, value)
+        if self.progress.stalled and self.status == "running":
             self.status = "failed"
             self.reason = (
-                f"stall: no progress for {self._stall_count} steps in the "
-                f"{'final' if self.phase == 'final' else 'ibvs'} phase "
-                f"(segment {self.segment} → ψ{self.segment + 1}, {what}={value:.3g})"
+                f"stall: no progress for {self.progress.idle_steps} steps in the "
+                f"{self.phase} phase (segment {self.segment} → ψ{self.segment + 1}, "
+                f"{what}={value:.3g})"
             )
 
     def _too_few(self, n: int) -> bool:
@@ -399,7 +282,7 @@ class _IBVSAlongPath(PotentialController):
             self._few = 0
             return False
         self._few += 1
-        if self._few > self.cfg.max_blind_steps:
+        if self._few > self.cfg.perception.max_blind_steps:
             self.status = "failed"
             self.reason = (
                 f"lost: fewer than {self.bcfg.min_points} points of M_{self.segment} visible "
@@ -411,76 +294,81 @@ class _IBVSAlongPath(PotentialController):
     def _on_blind(self) -> None:
         """Called on a step without any direct t_G_i (the camera does not move)."""
 
-    def _path_phase(self, vis: np.ndarray) -> tuple[np.ndarray, float, float, int, np.ndarray]:
-        """Steps 4-6 of the baseline: (scaled twist, error px, σ, servoed points, s* uv)."""
+    def _path_phase(self, rec: PerceptionRecord):
+        """The baseline's law: (u, error px, σ, servoed points, s* uv)."""
         raise NotImplementedError
 
-    def _close_to_N(self, vis: np.ndarray) -> bool:
-        """The potential's condition for the final law (t_H_N direct, enough of ψN, overlap)."""
-        cfg = self.cfg
-        return (
-            self.H_src[self.N] == H_DIRECT
-            and int(vis[:, self.N].sum()) >= cfg.final_switch_min_points
-            and self.overlap_N() >= cfg.final_switch_overlap
-        )
-
-    def step(self, image_t: np.ndarray) -> BaselineStep:
+    def step(self, image_t: np.ndarray) -> StepOutput:
         """Process the camera image ψt (grey uint8) and return the commanded twist."""
-        cfg = self.cfg
+        per = self.perception
         if self.status != "running":
-            return self._out(np.zeros(6), np.zeros(6), 0, np.nan, np.nan, 0.0, {}, None)
-        # steps 1-3 of the potential; the direct window, entries and removals follow i*:
-        # make it the current segment
-        self.i_star = min(self.segment, self.N - 1)
-        p = self.perceive(image_t)
-        tm = p.timings
+            return self._out(self._zero(), 0, np.nan, np.nan, 0.0, {}, None)
+        # the direct window, entries and removals follow the current segment
+        rec = per.perceive(image_t, min(self.segment, self.N - 1), self.phase == "final")
+        tm = rec.timings
         t4 = time.perf_counter()
-        if p.blind:
-            # the camera stops (perceive counted the step; 'lost' past max_blind_steps)
+        if rec.blind:
+            # the camera stops ('lost' past max_blind_steps)
+            if rec.failure:
+                self.status, self.reason = "failed", rec.failure
             self._on_blind()
             tm["control"] = 0.0
             self.k += 1
-            return self._out(np.zeros(6), np.zeros(6), 0, np.nan, np.nan, 0.0, tm, None)
-        self.view_regained()
-        vis = p.visible
+            return self._out(self._zero(), 0, np.nan, np.nan, 0.0, tm, None)
+        per.view_regained()
         err_px, sigma, final_err, n_sel = math.nan, math.nan, math.nan, 0
         star_uv = None
-        twist_s = np.zeros(6)
+        u = self._zero()
         if self.phase != "final":
-            twist_s, err_px, sigma, n_sel, star_uv = self._path_phase(vis)
-        tilt = self._tilt(min(self.segment + 1, self.N)) if self.phase != "final" else math.nan
+            u, err_px, sigma, n_sel, star_uv = self._path_phase(rec)
+        tilt = per.tilt_deg(min(self.segment + 1, self.N)) if self.phase != "final" else math.nan
         if self.phase == "final" and self.status == "running":
-            # the potential's final law and convergence rule; the stall rule is the baselines'
-            fin = self.final_step(p)
-            twist_s, final_err, tilt, n_sel = (
-                fin.twist_scaled, fin.error, fin.tilt_deg, fin.n_visible_N
-            )  # fmt: skip
-            if not fin.lost:
-                self._stall(self.N + 1, fin.error, "final")
+            fin = self.final.step(rec)
+            final_err, tilt, n_sel = fin.error, fin.tilt_deg, fin.n_visible_N
+            if fin.lost:
+                self.status, self.reason = "failed", "lost: ψN's points left the view"
+            elif fin.converged:
+                self.status, self.reason = "converged", "converged"
+            else:
+                u = through_robot(fin.twist_scaled, self.parts.J_s)
+                self._stall(self.N + 1, fin.mean_error, "|X_t|")
         if self.status != "running":
-            twist_s = np.zeros(6)
-        twist = np.r_[cfg.plane_distance_m * twist_s[:3], twist_s[3:]]
+            u = self._zero()
         tm["control"] = (time.perf_counter() - t4) * 1e3
         self.k += 1
-        out = self._out(twist, twist_s, n_sel, final_err, tilt, self.overlap_N(), tm, vis, star_uv)
+        out = self._out(u, n_sel, final_err, tilt, per.overlap_N(), tm, rec, star_uv)
         out.ibvs_error_px, out.plan_sigma = err_px, sigma
         return out
 
-    def _out(
-        self, twist, twist_s, n_sel, final_err, tilt, overlap, tm, vis, star_uv=None
-    ) -> BaselineStep:
-        V_sizes = None if vis is None else vis.sum(axis=0)
-        self.i_star = min(self.segment, self.N - 1)
-        base = self.record(
-            twist, twist_s, np.nan, n_sel, 0, final_err, tilt, overlap, tm, V_sizes, star_uv
+    def _out(self, u, n_sel, final_err, tilt, overlap, tm, rec, star_uv=None) -> StepOutput:
+        per = self.perception
+        final = self.phase == "final"
+        twist_s = u if self.parts.J_s is None else self.parts.J_s @ u
+        out = StepOutput(
+            twist=self.parts.metric(u),
+            twist_scaled=np.asarray(twist_s, float),
+            phase=self.phase,
+            status=self.status,
+            reason=self.reason,
+            i_star=-1,
+            segment=self.segment,
+            target=self.N if final else self.segment + 1,
+            n_tracked=len(per.trk_g),
+            V_sizes=np.zeros(self.N + 1, np.int64) if rec is None else rec.V_sizes,
+            H_source=per.H_src.copy(),
+            potential=math.nan,
+            n_visible_selected=int(n_sel),
+            n_attracted=0,
+            final_error=float(final_err),
+            pp_in_psi0=per.pp_in_psi0(),
+            tilt_deg=float(tilt),
+            overlap_N=float(overlap),
+            timings=tm,
+            tracked_uv=per.trk_uv.copy(),
+            target_uv=None if star_uv is None else np.asarray(star_uv).copy(),
+            command=np.asarray(u, float),
         )
-        out = BaselineStep(
-            **{f.name: getattr(base, f.name) for f in fields(StepOutput)},
-            target=self.N if self.phase == "final" else self.segment + 1,
-        )
-        if out.phase != "final":
-            out.phase = "ibvs"
-        self.history[-1] = out
+        self.history.append(out)
         return out
 
 
@@ -497,10 +385,12 @@ class IBVSSequentialController(_IBVSAlongPath):
     cfg
         :class:`IBVSSequentialConfig`.
     shared
-        The potential's :class:`PotentialConfig`: front end (tracking, C_free,
-        homographies, visibility), d̂, and the final law with its tolerances.
+        The :class:`~vismem.servo.config.ServoConfig`: perception, d̂, the final law and
+        its tolerances, the stall rule.
     dt_s
         Control period, to run the plan in time (the loop's ``dt_s``).
+    J_r
+        Optional robot Jacobian (see :class:`~vismem.servo.controller.ServoParts`).
     """
 
     method = "ibvs-sequential"
@@ -510,11 +400,12 @@ class IBVSSequentialController(_IBVSAlongPath):
         path: ImagePath,
         K_camera: np.ndarray,
         cfg: IBVSSequentialConfig | None = None,
-        shared: PotentialConfig | None = None,
+        shared: ServoConfig | None = None,
         dt_s: float = 0.04,
+        J_r: np.ndarray | None = None,
     ):
         cfg = cfg or IBVSSequentialConfig()
-        super().__init__(path, K_camera, cfg, shared)
+        super().__init__(path, K_camera, cfg, shared, J_r)
         self.dt_s = float(dt_s)
         self.plan = plan_segments(
             path,
@@ -522,7 +413,7 @@ class IBVSSequentialController(_IBVSAlongPath):
             cfg.linear_speed_mps,
             cfg.angular_speed_deg_s,
             cfg.min_duration_s,
-            self.cfg.normal_hint,
+            self.cfg.perception.normal_hint,
         )
         self._seg_start = 0
         self._within = 0
@@ -531,33 +422,39 @@ class IBVSSequentialController(_IBVSAlongPath):
         # the camera stands still while blind (e.g. occluded): so does the plan
         self._seg_start += 1
 
-    def _path_phase(self, vis):
-        c = self.bcfg
+    def _path_phase(self, rec):
+        c, per = self.bcfg, self.perception
         i = self.segment
         seg = self.plan[i]
         tau = (self.k - self._seg_start) * self.dt_s
-        sigma, dsig = _profile(c.profile, tau / seg.duration_s if seg.duration_s > 0 else 1.0)
+        sigma, dsig = profile(c.profile, tau / seg.duration_s if seg.duration_s > 0 else 1.0)
         sigma_dot = dsig / seg.duration_s if seg.duration_s > 0 else 0.0
         plan_done = tau >= seg.duration_s
-        rows, rows_b = self._servo_points(vis, i)
+        if i == self.N - 1 and self.final.should_start(rec, plan_done):
+            # the plan reached ψN's view (or ψN is in view): the final law takes over
+            self._enter_final()
+            return self._zero(), math.nan, sigma, 0, None
+        rows, rows_b = per.servo_rows(rec.visible, i)
         if self._too_few(len(rows)):
-            return np.zeros(6), math.nan, sigma, len(rows), None
-        xy_b = pixel_to_normalised(self.K_path[i + 1], self.path.images[i + 1].points_uv[rows_b])
+            return self._zero(), math.nan, sigma, len(rows), None
+        xy_b = pixel_to_normalised(
+            self.parts.points.K_path[i + 1], self.path.images[i + 1].points_uv[rows_b]
+        )
         q = np.column_stack([xy_b, np.ones(len(xy_b))]) @ seg.s_H_b(sigma).T
         xy_star = q[:, :2] / q[:, 2:3]
         rho_star = seg.rho(sigma, xy_star)
-        twist, err = self._ibvs(i + 1, rows, xy_star, rho_star)
+        u, err = self._ibvs(i + 1, rows, xy_star, rho_star)
         if c.feedforward and not plan_done:
-            twist = twist + seg.twist(sigma, sigma_dot)
-        star_uv = normalised_to_pixel(self.K, xy_star)
+            u = u + through_robot(seg.twist(sigma, sigma_dot), self.parts.J_s)
+        star_uv = normalised_to_pixel(per.K, xy_star)
         if not plan_done:
-            self._stall_count = 0  # following the plan is progress
-            self._stall_rank, self._stall_ref = 2 * i, np.inf
-            return twist, err, sigma, len(rows), star_uv
+            self.progress.reset(2 * i)  # following the plan is progress
+            return u, err, sigma, len(rows), star_uv
         if i == self.N - 1:
-            # the plan reached ψN's view: the shared final convergence takes over
-            self._enter_final()
-            return np.zeros(6), err, sigma, len(rows), star_uv
+            # the plan of the last segment has run out: hold ψN's positions until the
+            # final law's rule holds
+            self._stall(2 * i + 1, err, "error_px")
+            return u, err, sigma, len(rows), star_uv
         self._within = self._within + 1 if err <= c.reach_tol_px else 0
         if self._within >= c.reach_hold_steps:
             self.segment_log[-1][2] = self.k
@@ -567,14 +464,14 @@ class IBVSSequentialController(_IBVSAlongPath):
             self.segment_log.append([self.segment, self.k + 1, -1])
             logger.debug("ibvs-sequential step %d: reached ψ%d (%.2f px)", self.k, i + 1, err)
         self._stall(2 * i + 1, err, "error_px")
-        return twist, err, sigma, len(rows), star_uv
+        return u, err, sigma, len(rows), star_uv
 
 
 # --------------------------------------------------------------------------- ibvs-switching
 class IBVSSwitchingController(_IBVSAlongPath):
     """``ibvs-switching`` (the paper's second baseline); see the module docstring.
 
-    Parameters are those of :class:`IBVSSequentialController` (no ``dt_s``:
+    Parameters are those of :class:`IBVSSequentialController` (``dt_s`` is ignored:
     nothing is planned in time).
     """
 
@@ -585,19 +482,21 @@ class IBVSSwitchingController(_IBVSAlongPath):
         path: ImagePath,
         K_camera: np.ndarray,
         cfg: IBVSSwitchingConfig | None = None,
-        shared: PotentialConfig | None = None,
+        shared: ServoConfig | None = None,
         dt_s: float | None = None,
+        J_r: np.ndarray | None = None,
     ):
-        super().__init__(path, K_camera, cfg or IBVSSwitchingConfig(), shared)
-        self._M_sizes = self.in_M.sum(axis=1)
+        super().__init__(path, K_camera, cfg or IBVSSwitchingConfig(), shared, J_r)
+        self._M_sizes = self.parts.points.in_M.sum(axis=1)
 
-    def _path_phase(self, vis):
-        c = self.bcfg
-        N = self.N
+    def _path_phase(self, rec):
+        c, per = self.bcfg, self.perception
+        N, in_M = self.N, self.parts.points.in_M
+        vis = rec.visible
         # switch as soon as enough points of the next set are visible (possibly several)
         while self.segment < N - 1:
             nxt = self.segment + 1
-            n_vis = int(np.sum(vis[:, nxt] & self.in_M[nxt, self.trk_g]))
+            n_vis = int(np.sum(vis[:, nxt] & in_M[nxt, per.trk_g]))
             need = max(c.switch_min_points, math.ceil(c.switch_min_fraction * self._M_sizes[nxt]))
             if n_vis < need:
                 break
@@ -609,18 +508,20 @@ class IBVSSwitchingController(_IBVSAlongPath):
                 "ibvs-switching step %d: switch to ψ%d (%d visible)", self.k, nxt + 1, n_vis
             )
         i = self.segment
-        if i == N - 1 and self._close_to_N(vis):
+        if i == N - 1 and self.final.should_start(rec, False):
             self._enter_final()
-            return np.zeros(6), math.nan, math.nan, 0, None
-        rows, rows_b = self._servo_points(vis, i)
+            return self._zero(), math.nan, math.nan, 0, None
+        rows, rows_b = per.servo_rows(vis, i)
         if self._too_few(len(rows)):
-            return np.zeros(6), math.nan, math.nan, len(rows), None
-        xy_star = pixel_to_normalised(self.K_path[i + 1], self.path.images[i + 1].points_uv[rows_b])
-        n_b = self.normals[i + 1]
+            return self._zero(), math.nan, math.nan, len(rows), None
+        xy_star = pixel_to_normalised(
+            self.parts.points.K_path[i + 1], self.path.images[i + 1].points_uv[rows_b]
+        )
+        n_b = per.normals[i + 1]
         rho_star = 1.0 / (xy_star @ n_b[:2] + n_b[2])
-        twist, err = self._ibvs(i + 1, rows, xy_star, rho_star)
+        u, err = self._ibvs(i + 1, rows, xy_star, rho_star)
         self._stall(i, err, "error_px")
-        return twist, err, math.nan, len(rows), normalised_to_pixel(self.K, xy_star)
+        return u, err, math.nan, len(rows), normalised_to_pixel(per.K, xy_star)
 
 
 #: method name → (controller class, options class)
@@ -635,9 +536,10 @@ def make_baseline(
     path: ImagePath,
     K_camera: np.ndarray,
     cfg=None,
-    shared: PotentialConfig | None = None,
+    shared: ServoConfig | None = None,
     dt_s: float = 0.04,
+    J_r: np.ndarray | None = None,
 ) -> _IBVSAlongPath:
     """Build the baseline ``method`` ("ibvs-sequential" | "ibvs-switching")."""
     cls, _ = BASELINES[method]
-    return cls(path, K_camera, cfg, shared, dt_s)
+    return cls(path, K_camera, cfg, shared, dt_s, J_r)

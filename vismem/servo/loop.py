@@ -22,7 +22,7 @@ from vismem.control import saturate
 from vismem.geometry import pose_inv, theta_u
 from vismem.options import option
 from vismem.path import ImagePath
-from vismem.servo.controller import H_DIRECT
+from vismem.servo.perception import H_DIRECT
 from vismem.servo.speed_profile import SpeedProfile, equal_speed, settle_error
 
 TIMING_PARTS = ("render", "track", "homographies", "control", "robot")
@@ -188,7 +188,7 @@ def run_closed_loop(
     path
         The image path (the controller's only knowledge of the scene).
     controller_cfg
-        :class:`~vismem.servo.controller.PotentialConfig` (ignored if ``controller`` given).
+        :class:`~vismem.servo.config.ServoConfig` (ignored if ``controller`` given).
     robot
         A :class:`~vismem.sim.robot.FreeCamera` or :class:`~vismem.sim.robot.UR5Robot`,
         already at the initial pose unless ``w_T_c_initial`` is given.
@@ -214,6 +214,8 @@ def run_closed_loop(
             "t_s",
             "phase",
             "i_star",
+            "segment",
+            "target",
             "n_tracked",
             "visible_per_image",
             "H_source",
@@ -293,6 +295,8 @@ def _loop(controller, robot, renderer, cfg: LoopConfig, rng, rows, result, progr
         final = out.phase == "final"
         rows["phase"].append(1 if final else 0)
         rows["i_star"].append(-1 if final else out.i_star)
+        rows["segment"].append(-1 if final else out.segment)
+        rows["target"].append(out.target)
         rows["n_tracked"].append(out.n_tracked)
         rows["visible_per_image"].append(np.asarray(out.V_sizes, np.int64))
         rows["H_source"].append(np.asarray(out.H_source, np.int8))
@@ -322,7 +326,7 @@ def _loop(controller, robot, renderer, cfg: LoopConfig, rng, rows, result, progr
                 np.zeros((0, 2)) if out.tracked_uv is None else out.tracked_uv
             )
             result.anim_predicted_uv.append(
-                np.zeros((0, 2)) if out.attracted_uv is None else out.attracted_uv
+                np.zeros((0, 2)) if out.target_uv is None else out.target_uv
             )
         poses.append(w_T_c)
         if progress is not None:

@@ -139,7 +139,11 @@ def visible_istar(
             ax1.plot(t, s["n_attracted"], color=colour, lw=0.8, ls="--",
                      label=f"{label}: attracted")  # fmt: skip
         if s.get("i_star") is not None:
-            ax2.step(t, s["i_star"], where="post", color=colour, lw=1.4, label=label)
+            # the potential's i*, or a baseline's segment i (its own record: i* is -1)
+            sel = np.asarray(s["i_star"])
+            if s.get("segment") is not None:
+                sel = np.where(np.asarray(s["segment"]) >= 0, s["segment"], sel)
+            ax2.step(t, sel, where="post", color=colour, lw=1.4, label=label)
         k = _final_phase_start(s)
         if k is not None:
             for ax in (ax1, ax2):
@@ -149,7 +153,7 @@ def visible_istar(
     ax1.set_ylabel("points")
     ax1.legend(fontsize=7, ncol=2, loc="best")
     ax1.set_title("visible points (dashed vertical: switch to the final 2.5D law)")
-    ax2.set_ylabel("i* (−1: final law)")
+    ax2.set_ylabel("i* or segment i (−1: final law)")
     ax2.set_xlabel(tlabel if runs else "step")
     ax2.legend(fontsize=7)
     fig.tight_layout()

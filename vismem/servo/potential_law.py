@@ -1,0 +1,205 @@
+"""The visibility-potential law (paper §III-B steps 4–6, :class:`PotentialLaw`).
+
+4. i* = the largest i whose M_i has ≥ N_M visible points;
+5. the potential V (paper eq. 6) on the points of M_{i*} *outside* C_free
+   (predicted through ``t_H_{i*+1}``); when M_{i*} has (almost) none left
+   outside, the next sets' points are attracted too (predicted by composed
+   homographies), which removes the stall of DESIGN.md §3 ("next sets"); after
+   ``stall_steps // 2`` steps without progress the next set replaces M_{i*}
+   ("escalation");
+6. the force (v/d, ω) = −ε L⁺ ∇V with L = [S Q], ρ from the decomposition of
+   ``t_H_{i*+1}`` (eq. 1) and a damped, weighted pseudo-inverse, plus an appearance
+   term that pulls the camera back to ψ_{i*+1}'s distance and tilt; the translation
+   is scaled by the configured plane distance d̂ (it is only known up to d).
+
+The law takes the :class:`~vismem.servo.perception.PerceptionRecord` of the step
+and an optional robot Jacobian J_s (scaled camera twist = J_s u, see
+:func:`vismem.control.scaled_jacobian`): it then returns the robot command
+u = -ε (L J_s)⁺ ∇V (+ J_s⁺ of the appearance term) with the same damping.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from vismem.control import (
+    appearance_twist,
+    grad_uv_to_xy,
+    potential_force,
+    through_robot,
+    visibility_potential,
+)
+from vismem.geometry import apply_homography, rho_ratios
+from vismem.options import option
+from vismem.servo.perception import PerceptionRecord, plane_tilt_deg
+from vismem.tracking import homography_jacobians
+
+
+@dataclass(frozen=True)
+class PotentialLawConfig:
+    """i*, the attracted points, the force -ε L⁺ ∇V and the terms added to it."""
+
+    k: float = option(0.05, doc="k of g(x) = x (atan(kπx)/π + t): ramp sharpness", unit="1/px")
+    t: float = option(0.5, doc="t of g(x): 0.5 makes g a smooth ramp (0 inside, x outside)")
+    gain: float = option(
+        3e-4,
+        doc="ε of the potential force -ε L⁺ ∇V (∇V in normalised units, ≈ f per point outside)",
+        unit="1/s",
+        min=0.0,
+    )
+    damping: float = option(
+        0.05,
+        doc="μ of the damped pseudo-inverse (LᵀL + μ' I)⁻¹Lᵀ, relative: μ' = μ trace(LᵀL)/6; "
+        "0 = plain pseudo-inverse",
+        min=0.0,
+    )
+    dof_weights: tuple[float, float, float, float, float, float] = option(
+        (1.0, 1.0, 10.0, 10.0, 10.0, 1.0),
+        doc="relative cost of (v_x, v_y, v_z, ω_x, ω_y, ω_z) in the damped inverse "
+        "(W of (LᵀL + μ' W)⁻¹Lᵀ); >1 makes a motion costlier",
+        min=0.0,
+    )
+    appearance_gain: float = option(
+        1.0,
+        doc="rate pulling the camera back to the distance and tilt of ψ_{i*+1} (added to the "
+        "potential force; 0: no such term)",
+        unit="1/s",
+        min=0.0,
+    )
+    next_set_min_outside: int = option(
+        10,
+        doc="stall fix: when fewer points of M_{i*} than this are outside C_free, attract "
+        "the next sets' points too (0: M_{i*} alone)",
+        min=0,
+    )
+
+
+@dataclass
+class PotentialStep:
+    """What the law commanded at one step, and the quantities it was computed from."""
+
+    #: robot command u (the scaled twist (v/d, ω) for a 6-DOF camera)
+    u: np.ndarray
+    #: the scaled camera twist (v/d, ω) it makes
+    twist_scaled: np.ndarray
+    #: the potential V of the attracted points
+    V: float
+    #: estimated tilt of the optical axis from the plane, via t_H_{i*+1} (°)
+    tilt_deg: float
+
+
+class PotentialLaw:
+    """i* and the force; see the module docstring.
+
+    Parameters
+    ----------
+    cfg
+        :class:`PotentialLawConfig`.
+    n_m_eff
+        (N,) visible points of each M_i for it to be selectable (``PathPoints.n_m_eff``).
+    """
+
+    def __init__(self, cfg: PotentialLawConfig, n_m_eff: np.ndarray):
+        self.cfg = cfg
+        self.n_m_eff = n_m_eff
+        #: the selected matching set M_{i*}
+        self.i_star = 0
+        #: i* at which the next set replaced M_{i*} (a local minimum), -1 if none
+        self.escalated_at = -1
+
+    def seen(self, rec: PerceptionRecord) -> np.ndarray:
+        """Indices of the sets with N_M visible points (the selectable M_i)."""
+        return np.flatnonzero(rec.visible_in_M >= self.n_m_eff)
+
+    def select(self, rec: PerceptionRecord) -> int:
+        """Step 4: i* = the largest i whose M_i has N_M visible points (else the most seen)."""
+        good = self.seen(rec)
+        counts = rec.visible_in_M
+        if len(good):
+            self.i_star = int(good[-1])
+        elif counts.max(initial=0) > 0:
+            self.i_star = int(np.argmax(counts))
+        if self.i_star != self.escalated_at:
+            self.escalated_at = -1
+        return self.i_star
+
+    def escalate(self) -> bool:
+        """A local minimum at i* (no progress for a while): attract the next set from now on,
+        until i* changes. Returns False if the rule is off or already escalated here."""
+        if self.cfg.next_set_min_outside <= 0 or self.escalated_at >= 0:
+            return False
+        self.escalated_at = self.i_star
+        return True
+
+    @property
+    def stuck(self) -> bool:
+        """The next set replaces M_{i*} (escalated at this i*)."""
+        return self.escalated_at >= 0
+
+    def attracted(self, rec: PerceptionRecord) -> tuple[np.ndarray, list[int]]:
+        """Predicted positions of the points to attract (outside C_free), and the sets used."""
+        cfg, per = self.cfg, rec.source
+        N, pts = per.N, per.pts
+        out, sets = [], []
+        total = 0
+        # without progress for a while (a local minimum: M_{i*} cannot all be brought into
+        # C_free from here), the next set is attracted instead of it
+        j = min(self.i_star + 1, N - 1) if self.stuck else self.i_star
+        while j <= N - 1:
+            g = np.flatnonzero(pts.in_M[j] & ~per.tracked_flag)
+            if per.G[j + 1] is not None and len(g):
+                uv, _, w = homography_jacobians(per.G[j + 1], pts.uv(j + 1, g))
+                ok = (w > 0) & ~per.in_C_free(uv)
+                if ok.any():
+                    out.append(uv[ok])
+                    total += int(ok.sum())
+            sets.append(j)
+            if total >= max(cfg.next_set_min_outside, 1) or cfg.next_set_min_outside == 0:
+                break
+            j += 1
+        uv = np.concatenate(out) if out else np.zeros((0, 2))
+        return uv, sets
+
+    def done(self, rec: PerceptionRecord, att_uv: np.ndarray) -> bool:
+        """Nothing left to do before the final law: the last set has nothing to attract, or
+        cannot be brought further in."""
+        return self.i_star == rec.source.N - 1 and (len(att_uv) == 0 or self.stuck)
+
+    def step(
+        self, rec: PerceptionRecord, att_uv: np.ndarray, J_s: np.ndarray | None = None
+    ) -> PotentialStep:
+        """Steps 5-6: V on ``att_uv`` and the force, plus the appearance term."""
+        cfg, per = self.cfg, rec.source
+        j = min(self.i_star + 1, per.N)
+        dec = per.decompose(j)
+        tilt = plane_tilt_deg(dec)
+        V = 0.0
+        u = np.zeros(6 if J_s is None else J_s.shape[1])
+        if len(att_uv):
+            V, grad = visibility_potential(att_uv, per.C_free, cfg.k, cfg.t)
+            xy = apply_homography(per._K_inv, att_uv)  # pixel_to_normalised
+            rho = rho_ratios(dec, xy)
+            ok = np.isfinite(rho) & (rho > 0)
+            if ok.any():
+                w = cfg.dof_weights if J_s is None or J_s.shape[1] == 6 else None
+                u = potential_force(
+                    xy[ok],
+                    rho[ok],
+                    grad_uv_to_xy(grad[ok], per.K),
+                    cfg.gain,
+                    cfg.damping,
+                    weights=w,
+                    J=J_s,
+                )
+        if cfg.appearance_gain > 0:
+            app = appearance_twist(dec.R, dec.t_over_d, dec.n, cfg.appearance_gain)
+            u = u + through_robot(app, J_s)
+        twist_s = u if J_s is None else J_s @ u
+        return PotentialStep(u, twist_s, V, tilt)
+
+    def ahead(self, rec: PerceptionRecord) -> int:
+        """Visible points of the sets beyond M_{i*}: they grow as the camera advances."""
+        per = rec.source
+        return int(np.sum(rec.visible.any(axis=1) & (per.pts.latest[per.trk_g] > self.i_star)))
