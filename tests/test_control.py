@@ -283,7 +283,44 @@ def test_appearance_twist_restores_distance_and_tilt(rng):
             n_i = pose_inv(w_T_i)[:3, :3] @ n_w
             H = homography_from_pose(t_T_i, n_i, 0.3)
             dec = decompose_homography(H, None, n_i)
-            tw = appearance_twist(dec.R, dec.t_over_d, dec.n, 2.0)
+            tw = appearance_twist(dec.R, dec.t_over_d, dec.n, 2.0, 2.0)
             w_T_c = w_T_c @ twist_exp(0.04 * np.r_[0.3 * tw[:3], tw[3:]])
         assert w_T_c[2, 3] == pytest.approx(0.3, abs=1e-4)  # back at the path image's height
         assert w_T_c[:3, 2] @ n_w == pytest.approx(1.0, abs=1e-8)  # optical axis along -z
+
+
+def test_appearance_tilt_part_is_measured_against_the_plane_normal():
+    """A path image tilted by 5°: the distance part restores its distance to the plane, the
+    tilt part turns the optical axis onto the plane normal (not onto the view's tilt); each
+    part alone moves only its own quantity."""
+    from vismem.control import appearance_twist
+
+    w_T_i = _goal()
+    w_T_i[:3, :3] = w_T_i[:3, :3] @ so3_exp(np.radians([5.0, 0.0, 0.0]))
+    n_w = np.array([0.0, 0.0, -1.0])
+    d_i = float(w_T_i[2, 3])  # the distance of the view's centre to the plane z = 0
+
+    def run(dist_gain, tilt_gain):
+        w_T_c = w_T_i.copy()
+        w_T_c[:3, 3] += [0.02, -0.01, 0.05]
+        w_T_c[:3, :3] = w_T_c[:3, :3] @ so3_exp(np.radians([-8.0, 6.0, 20.0]))
+        for _ in range(300):
+            t_T_i = pose_inv(w_T_c) @ w_T_i
+            n_i = pose_inv(w_T_i)[:3, :3] @ n_w
+            H = homography_from_pose(t_T_i, n_i, d_i)
+            dec = decompose_homography(H, None, n_i)
+            tw = appearance_twist(dec.R, dec.t_over_d, dec.n, dist_gain, tilt_gain)
+            w_T_c = w_T_c @ twist_exp(0.04 * np.r_[d_i * tw[:3], tw[3:]])
+        return w_T_c
+
+    w_T_c = run(2.0, 2.0)
+    assert w_T_c[2, 3] == pytest.approx(d_i, abs=1e-4)
+    assert w_T_c[:3, 2] @ n_w == pytest.approx(1.0, abs=1e-8)  # along the normal, not 5° off
+    tilt0 = np.degrees(np.arccos(np.clip(w_T_i[:3, 2] @ n_w, -1, 1)))
+    assert tilt0 == pytest.approx(5.0, abs=1e-6)
+    only_d = run(2.0, 0.0)
+    assert only_d[2, 3] == pytest.approx(d_i, abs=1e-4)
+    start_tilt = np.degrees(np.arccos(np.clip(run(0.0, 0.0)[:3, 2] @ n_w, -1, 1)))
+    assert np.degrees(np.arccos(np.clip(only_d[:3, 2] @ n_w, -1, 1))) == pytest.approx(
+        start_tilt, abs=1e-6
+    )

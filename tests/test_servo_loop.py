@@ -18,9 +18,10 @@ from vismem.sim.camera import look_down_pose, plane_homography
 from vismem.sim.robot import FreeCamera
 
 N_M = ServoConfig().perception.n_m
-#: the paper's law as printed: plain weights, no appearance term, no grazing rule
+#: three safeguards off (uniform weights, no appearance term, no grazing rule); the others
+#: stay on, so this is not the paper's law (configs/paper-law.yaml is)
 NAIVE = {
-    "potential": {"dof_weights": [1.0] * 6, "appearance_gain": 0.0},
+    "potential": {"weighted": False, "appearance": False},
     "perception": {"min_local_scale": 0.0, "max_local_scale": 1e9, "min_anisotropy": 0.0},
 }
 
@@ -100,7 +101,7 @@ def test_stall_naive_choice_stops_fix_converges():
     """DESIGN.md §3 'Stall': ψ0 and ψ2 share nothing; once M_0 is inside C_free the naive
     law has no force. Attracting the next set, predicted by composition, removes it."""
     sp = _path("line")
-    res, outs = _run(sp, servo(potential={"next_set_min_outside": 0}))
+    res, outs = _run(sp, servo(potential={"next_sets": False}))
     assert not res.converged
     assert res.reason.startswith("stall")
     assert res.summary["path_length_m"] < 0.05  # the camera never left ψ0
@@ -137,9 +138,10 @@ def test_visibility_rule_rejects_grazing_views():
 
 
 def test_grazing_views_naive_law_switches_far_fix_switches_near():
-    """DESIGN.md §3 'Grazing views': the law as printed climbs and tilts the camera to see the
-    far photos, and the final law then starts half a metre from the goal; with the visibility
-    rule, the costlier tilt/height motions and the appearance term it starts near ψN."""
+    """DESIGN.md §3 'Grazing views': without those three safeguards the law climbs and tilts
+    the camera to see the far photos, and the final law then starts half a metre from the
+    goal; with the visibility rule, the costlier tilt/height motions and the appearance term
+    it starts near ψN."""
     sp = _path("u")
     res, outs = _run(sp, servo(**NAIVE))
     _, dist = _switch(res, outs, sp)
@@ -241,3 +243,51 @@ def test_perceive_is_the_front_end_of_step():
     blank = np.full_like(img, 128)
     q = a.perceive(blank, 0, False)
     assert q.blind and q.visible.shape == (0, sp.path.N + 1) and not np.any(a.H_src)
+
+
+def test_paper_law_preset_turns_every_safeguard_off():
+    """configs/paper-law.yaml: each safeguard is one named switch, and the preset turns
+    them all off; the defaults have them all on."""
+    from pathlib import Path
+
+    from vismem.config import load_config
+
+    on = ServoConfig().safeguards()
+    assert on == {
+        "potential.damped": True,
+        "potential.attract": "outside",
+        "potential.weighted": True,
+        "potential.appearance": True,
+        "potential.next_sets": True,
+        "potential.escalation": True,
+        "final.hold": True,
+        "perception.visibility_rule": True,
+    }
+    cfg = load_config(Path(__file__).resolve().parent.parent / "configs" / "paper-law.yaml")
+    off = cfg.servo.safeguards()
+    assert off.keys() == on.keys()
+    assert off.pop("potential.attract") == "all"
+    assert not any(off.values()), off
+
+
+def test_switches_change_what_the_law_computes():
+    """With the paper's sum (attract: all) the visible points of M_{i*} are in V too, and the
+    plain pseudo-inverse, uniform weights and no appearance term give -ε L⁺ ∇V alone; the
+    run artefact records the switches."""
+    sp = _path("small")
+    img = sp.renderer.render(sp.poses[0])
+    paper = servo(**{"potential": {"attract": "all", "damped": False, "weighted": False,
+                                   "appearance": False}})  # fmt: skip
+    a = PotentialController(sp.path, sp.renderer.K, ServoConfig())
+    b = PotentialController(sp.path, sp.renderer.K, paper)
+    oa, ob = a.step(img), b.step(img)
+    # every tracked point of M_{i*} (all inside C_free) is in the sum, where it is tracked
+    in_M0 = b.parts.points.in_M[ob.i_star, b.perception.trk_g]
+    tracked = b.perception.trk_uv[in_M0]
+    assert len(tracked) >= N_M and ob.n_attracted > len(tracked)
+    rows = {tuple(r) for r in ob.target_uv}
+    assert all(tuple(r) in rows for r in tracked)
+    assert a.perception.in_C_free(a.history[0].target_uv).sum() == 0  # default: outside only
+    assert not np.allclose(oa.twist, ob.twist)
+    res, _ = _run(sp, paper, loop=LoopConfig(max_steps=3))
+    assert res.to_record().extra["safeguards"]["potential.attract"] == "all"

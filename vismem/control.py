@@ -144,19 +144,28 @@ def through_robot(twist_s: np.ndarray, J_s: np.ndarray | None) -> np.ndarray:
     return np.linalg.pinv(J_s) @ np.asarray(twist_s, float)
 
 
-def appearance_twist(R: np.ndarray, t_over_d: np.ndarray, n: np.ndarray, gain: float) -> np.ndarray:
-    """Scaled twist that brings the view back to a path image's distance and tilt.
+def appearance_twist(
+    R: np.ndarray,
+    t_over_d: np.ndarray,
+    n: np.ndarray,
+    distance_gain: float,
+    tilt_gain: float,
+) -> np.ndarray:
+    """Scaled twist that brings the camera back to a path image's distance to the plane and
+    its optical axis onto the plane normal.
 
     From the decomposition ``t_H_i = R + (t/d) nᵀ``: the plane normal in the
-    current frame is ``n_t = R n`` and the distance ratio ``d_t / d_i = 1 +
-    n_tᵀ t/d``. Since ``ḋ_t = -n_tᵀ v`` and ``ṅ_t = -ω × n_t``, the twist
-    ``v/d = λ (d_t/d_i - 1) n_t``, ``ω = λ n × n_t`` drives the ratio to 1 and
-    n_t to n (the path image's own view of the plane) exponentially.
+    current frame is ``n_t = R n`` (the estimated normal) and the distance ratio
+    ``d_t / d_i = 1 + n_tᵀ t/d``. Since ``ḋ_t = -n_tᵀ v`` and ``ṅ_t = -ω × n_t``, the
+    distance part ``v/d = λ_d (d_t/d_i - 1) n_t`` drives the ratio to 1 and the tilt part
+    ``ω = λ_t z × n_t`` (z the optical axis, n_t oriented along it) turns n_t onto z, both
+    exponentially: the tilt is measured against the estimated plane normal, not against
+    the path image's own tilt.
     """
-    n = np.asarray(n, float)
-    n_t = np.asarray(R, float) @ n
+    n_t = np.asarray(R, float) @ np.asarray(n, float)
     ratio = 1.0 + float(n_t @ np.asarray(t_over_d, float))
-    return gain * np.r_[(ratio - 1.0) * n_t, _cross(n, n_t)]  # np.cross's formula, faster
+    z = np.array([0.0, 0.0, 1.0 if n_t[2] >= 0 else -1.0])
+    return np.r_[distance_gain * (ratio - 1.0) * n_t, tilt_gain * _cross(z, n_t)]
 
 
 # --------------------------------------------------------------------------- 2.5D law

@@ -36,6 +36,7 @@ class ServoConfig:
     MOVED_KEYS: ClassVar[dict[str, str]] = {
         **{f.name: f"servo.perception.{f.name}" for f in fields(PerceptionConfig)},
         **{f.name: f"servo.potential.{f.name}" for f in fields(PotentialLawConfig)},
+        "appearance_gain": "servo.potential.distance_gain and servo.potential.tilt_gain",
         **{k: f"servo.final.{v}" for k, v in _FINAL.items()},
         "stall_steps": "servo.progress.stall_steps",
         "stall_min_progress": "servo.progress.stall_min_progress",
@@ -61,3 +62,17 @@ class ServoConfig:
     progress: ProgressConfig = option(
         default_factory=ProgressConfig, doc="the stall rule of every method"
     )
+
+    def safeguards(self) -> dict[str, bool | str]:
+        """Each safeguard's switch, by its dotted key (recorded in every run artefact)."""
+        p = self.potential
+        return {
+            "potential.damped": p.damped,
+            "potential.attract": p.attract,
+            "potential.weighted": p.weighted,
+            "potential.appearance": p.appearance,
+            "potential.next_sets": p.next_sets,
+            "potential.escalation": p.escalation,
+            "final.hold": self.final.hold,
+            "perception.visibility_rule": self.perception.visibility_rule,
+        }

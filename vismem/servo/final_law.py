@@ -35,6 +35,11 @@ class FinalLawConfig:
         doc="convergence: the mean of the last this many estimates of X_t within both tolerances",
         min=1,
     )
+    hold: bool = option(
+        True,
+        doc="safeguard: convergence on the mean of the last hold_steps estimates of X_t; "
+        "off: on one estimate",
+    )
     switch_overlap: float = option(
         0.6,
         doc="final law only when this fraction of ψN's predicted border area is in the image "
@@ -108,10 +113,11 @@ class FinalLaw:
         tilt = plane_tilt_deg(dec)
         err = float(np.linalg.norm(np.r_[dec.t_over_d, tu]))
         self.X.append(np.r_[dec.t_over_d, tu])
-        self.X = self.X[-cfg.hold_steps :]
+        hold = cfg.hold_steps if cfg.hold else 1
+        self.X = self.X[-hold:]
         X_mean = np.mean(self.X, axis=0)
         within = (
-            len(self.X) >= cfg.hold_steps
+            len(self.X) >= hold
             and np.linalg.norm(X_mean[:3]) <= cfg.tol_translation
             and np.degrees(np.linalg.norm(X_mean[3:])) <= cfg.tol_rotation_deg
         )

@@ -405,6 +405,8 @@ def _finish(result: RunResult, poses: list, controller_cfg, cfg: LoopConfig) -> 
         attrs["equal_ramp_error"] = cfg.equal_ramp_error
     for i, name in enumerate(TIMING_PARTS):
         attrs[f"median_{name}_ms"] = float(np.median(T[:, i])) if len(T) else math.nan
+    if hasattr(controller_cfg, "safeguards"):
+        attrs["safeguards"] = controller_cfg.safeguards()
     d_hat = getattr(controller_cfg, "plane_distance_m", None)
     if d_hat is not None:
         attrs["plane_distance_estimate_m"] = float(d_hat)

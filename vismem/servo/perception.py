@@ -86,6 +86,11 @@ class PerceptionConfig:
         min=0.0,
         max=1.0,
     )
+    visibility_rule: bool = option(
+        True,
+        doc="safeguard: a point is visible only under a local scale and anisotropy of t_G_i "
+        "within the bounds below; off: every point in front of the camera",
+    )
     min_local_scale: float = option(
         0.6, doc="visibility: smallest local scale of t_G_i at a point", min=0.0
     )
@@ -248,6 +253,8 @@ def _appearance_rule(
     w: np.ndarray, scale: np.ndarray, aniso: np.ndarray, cfg: PerceptionConfig
 ) -> np.ndarray:
     """:func:`appearance_ok`'s test on the depth sign, local scale and anisotropy (n,) each."""
+    if not cfg.visibility_rule:
+        return w > 0
     ok = (w > 0) & (scale >= cfg.min_local_scale) & (scale <= cfg.max_local_scale)
     return ok & (aniso >= cfg.min_anisotropy)
 

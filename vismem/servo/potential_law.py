@@ -6,11 +6,19 @@
    outside, the next sets' points are attracted too (predicted by composed
    homographies), which removes the stall of DESIGN.md §3 ("next sets"); after
    ``stall_steps // 2`` steps without progress the next set replaces M_{i*}
-   ("escalation");
+   ("escalation"); with ``attract: all`` every point of M_{i*} is in the sum, as in
+   the paper's eq. 6;
 6. the force (v/d, ω) = −ε L⁺ ∇V with L = [S Q], ρ from the decomposition of
    ``t_H_{i*+1}`` (eq. 1) and a damped, weighted pseudo-inverse, plus an appearance
-   term that pulls the camera back to ψ_{i*+1}'s distance and tilt; the translation
-   is scaled by the configured plane distance d̂ (it is only known up to d).
+   term in two parts: the distance to the plane back to ψ_{i*+1}'s, the optical axis
+   onto the estimated plane normal; the translation is scaled by the configured plane
+   distance d̂ (it is only known up to d).
+
+Each safeguard that the paper's text does not have is one switch of
+:class:`PotentialLawConfig` (``damped``, ``attract``, ``weighted``, ``appearance``,
+``next_sets``, ``escalation``); with all of them off (``configs/paper-law.yaml``, with
+the final law's ``hold`` and perception's ``visibility_rule``) the law is the paper's:
+−ε L⁺ ∇V on every point of M_{i*}.
 
 The law takes the :class:`~vismem.servo.perception.PerceptionRecord` of the step
 and an optional robot Jacobian J_s (scaled camera twist = J_s u, see
@@ -21,6 +29,7 @@ u = -ε (L J_s)⁺ ∇V (+ J_s⁺ of the appearance term) with the same damping.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import ClassVar, Literal
 
 import numpy as np
 
@@ -61,19 +70,55 @@ class PotentialLawConfig:
         "(W of (LᵀL + μ' W)⁻¹Lᵀ); >1 makes a motion costlier",
         min=0.0,
     )
-    appearance_gain: float = option(
+    distance_gain: float = option(
         1.0,
-        doc="rate pulling the camera back to the distance and tilt of ψ_{i*+1} (added to the "
-        "potential force; 0: no such term)",
+        doc="appearance term, distance part: rate pulling the camera's distance to the plane "
+        "back to ψ_{i*+1}'s (ties the path to the views' heights)",
+        unit="1/s",
+        min=0.0,
+    )
+    tilt_gain: float = option(
+        1.0,
+        doc="appearance term, tilt part: rate turning the optical axis onto the estimated "
+        "plane normal (the camera's tilt from the plane, not the view's)",
         unit="1/s",
         min=0.0,
     )
     next_set_min_outside: int = option(
         10,
         doc="stall fix: when fewer points of M_{i*} than this are outside C_free, attract "
-        "the next sets' points too (0: M_{i*} alone)",
-        min=0,
+        "the next sets' points too",
+        min=1,
     )
+    # the safeguards, one switch each (configs/paper-law.yaml turns them all off)
+    damped: bool = option(
+        True, doc="safeguard: the damped pseudo-inverse (damping); off: the plain L⁺"
+    )
+    attract: Literal["outside", "all"] = option(
+        "outside",
+        doc="safeguard: attract the points of M_{i*} outside C_free only; all: every point "
+        "of M_{i*} in the sum (the visible ones at their tracked positions too)",
+    )
+    weighted: bool = option(
+        True, doc="safeguard: dof_weights in the damped inverse; off: uniform weights"
+    )
+    appearance: bool = option(
+        True, doc="safeguard: the appearance term (distance and tilt parts) added to the force"
+    )
+    next_sets: bool = option(
+        True,
+        doc="safeguard (stall fix): attract the next sets' points when M_{i*} has fewer "
+        "than next_set_min_outside outside C_free",
+    )
+    escalation: bool = option(
+        True,
+        doc="safeguard: after progress.stall_steps/2 steps without progress the next set "
+        "replaces M_{i*} (a local minimum)",
+    )
+
+    MOVED_KEYS: ClassVar[dict[str, str]] = {
+        "appearance_gain": "servo.potential.distance_gain and servo.potential.tilt_gain",
+    }
 
 
 @dataclass
@@ -128,7 +173,7 @@ class PotentialLaw:
     def escalate(self) -> bool:
         """A local minimum at i* (no progress for a while): attract the next set from now on,
         until i* changes. Returns False if the rule is off or already escalated here."""
-        if self.cfg.next_set_min_outside <= 0 or self.escalated_at >= 0:
+        if not self.cfg.escalation or self.escalated_at >= 0:
             return False
         self.escalated_at = self.i_star
         return True
@@ -139,7 +184,9 @@ class PotentialLaw:
         return self.escalated_at >= 0
 
     def attracted(self, rec: PerceptionRecord) -> tuple[np.ndarray, list[int]]:
-        """Predicted positions of the points to attract (outside C_free), and the sets used."""
+        """Positions of the points to attract and the sets used: the untracked points of
+        M_{i*} predicted outside C_free (and the next sets' while too few), or with
+        ``attract: all`` every point of M_{i*} (tracked ones where they are tracked)."""
         cfg, per = self.cfg, rec.source
         N, pts = per.N, per.pts
         out, sets = [], []
@@ -147,16 +194,19 @@ class PotentialLaw:
         # without progress for a while (a local minimum: M_{i*} cannot all be brought into
         # C_free from here), the next set is attracted instead of it
         j = min(self.i_star + 1, N - 1) if self.stuck else self.i_star
+        every = cfg.attract == "all"
         while j <= N - 1:
             g = np.flatnonzero(pts.in_M[j] & ~per.tracked_flag)
             if per.G[j + 1] is not None and len(g):
                 uv, _, w = homography_jacobians(per.G[j + 1], pts.uv(j + 1, g))
-                ok = (w > 0) & ~per.in_C_free(uv)
+                ok = (w > 0) if every else (w > 0) & ~per.in_C_free(uv)
                 if ok.any():
                     out.append(uv[ok])
                     total += int(ok.sum())
+            if every:
+                out.append(per.trk_uv[pts.in_M[j, per.trk_g]])
             sets.append(j)
-            if total >= max(cfg.next_set_min_outside, 1) or cfg.next_set_min_outside == 0:
+            if not cfg.next_sets or total >= cfg.next_set_min_outside:
                 break
             j += 1
         uv = np.concatenate(out) if out else np.zeros((0, 2))
@@ -183,18 +233,19 @@ class PotentialLaw:
             rho = rho_ratios(dec, xy)
             ok = np.isfinite(rho) & (rho > 0)
             if ok.any():
-                w = cfg.dof_weights if J_s is None or J_s.shape[1] == 6 else None
+                six = J_s is None or J_s.shape[1] == 6
+                w = cfg.dof_weights if cfg.weighted and six else None
                 u = potential_force(
                     xy[ok],
                     rho[ok],
                     grad_uv_to_xy(grad[ok], per.K),
                     cfg.gain,
-                    cfg.damping,
+                    cfg.damping if cfg.damped else 0.0,
                     weights=w,
                     J=J_s,
                 )
-        if cfg.appearance_gain > 0:
-            app = appearance_twist(dec.R, dec.t_over_d, dec.n, cfg.appearance_gain)
+        if cfg.appearance and (cfg.distance_gain > 0 or cfg.tilt_gain > 0):
+            app = appearance_twist(dec.R, dec.t_over_d, dec.n, cfg.distance_gain, cfg.tilt_gain)
             u = u + through_robot(app, J_s)
         twist_s = u if J_s is None else J_s @ u
         return PotentialStep(u, twist_s, V, tilt)
