@@ -669,7 +669,7 @@ def report(batches: list[Batch], info: dict, wall_s: float, jobs: int) -> str:
         f"{jobs} process{'es' if jobs > 1 else ''}",
         "",
         "*Converged*: the run's own verdict (in the final 2.5D law, the mean of the last "
-        "`servo.final.hold_steps` estimates had |t/d| ≤ `servo.final.tol_translation` and "
+        "`servo.final.hold_s` of estimates had |t/d| ≤ `servo.final.tol_translation` and "
         "|θu| ≤ `servo.final.tol_rotation_deg`). *≤ 1 mm & 0.1°*: converged and the "
         "ground-truth final error within 1 mm and 0.1°. Target (issue 5): "
         f"≥ {TARGET_RATE:.0%} converged. A failure is any run not converged within 1 mm and 0.1°.",

@@ -165,3 +165,28 @@ def small_path(yaws=None, rotate_images=()) -> SyntheticPath:
         [pose(x, y, yaw_deg=a) for (x, y), a in zip(SMALL_TASK, yaws, strict=True)],
         rotate_images=rotate_images,
     )
+
+
+def resample_by_arc_length(P: np.ndarray, n: int = 500) -> tuple[np.ndarray, float]:
+    """``n`` points equally spaced along the polyline ``P`` (m, 3), and its length."""
+    s = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(P, axis=0), axis=1))]
+    u = np.linspace(0.0, s[-1], n)
+    return np.column_stack([np.interp(u, s, P[:, k]) for k in range(P.shape[1])]), float(s[-1])
+
+
+def trajectory_shift(W_a, W_b, n: int = 500) -> tuple[float, float]:
+    """Experiment B's measure between two camera trajectories (w_T_c, (T, 4, 4) each): the
+    mean distance between the arc-length-resampled camera centres as a fraction of the
+    first's length, and the mean angle (°) between the orientations at the same arc length
+    (the pose nearest each resampled point)."""
+    out = []
+    for W in (np.asarray(W_a), np.asarray(W_b)):
+        P = W[:, :3, 3]
+        s = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(P, axis=0), axis=1))]
+        u = np.linspace(0.0, s[-1], n)
+        idx = np.clip(np.searchsorted(s, u), 0, len(P) - 1)
+        out.append((resample_by_arc_length(P, n), W[idx, :3, :3]))
+    ((A, length), Ra), ((B, _), Rb) = out
+    shift = float(np.mean(np.linalg.norm(A - B, axis=1))) / length
+    cos = (np.einsum("kij,kij->k", Ra, Rb) - 1.0) / 2.0
+    return shift, float(np.degrees(np.mean(np.arccos(np.clip(cos, -1.0, 1.0)))))

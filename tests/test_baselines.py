@@ -163,7 +163,7 @@ def test_baseline_converges_on_an_easy_path(runs, method):
     assert np.isfinite(np.array(res.rows["pp_in_psi0"])).all()
     assert len(res.rows["twist"]) == res.steps
     # the potential's own perception and final law (parts, not inheritance), convergence
-    # rule included: the mean of the last hold_steps estimates of X_t within both tolerances
+    # rule included: the mean of the estimates over hold_s within both tolerances
     from vismem.servo.final_law import FinalLaw
     from vismem.servo.perception import Perception
 
@@ -171,7 +171,7 @@ def test_baseline_converges_on_an_easy_path(runs, method):
     assert not any(c.__name__ == "PotentialController" for c in type(ctrl).__mro__)
     cfg = ctrl.cfg.final
     X = np.mean(ctrl.final.X, axis=0)
-    assert len(ctrl.final.X) == cfg.hold_steps
+    assert len(ctrl.final.X) == ctrl.final.hold_steps == round(cfg.hold_s / 0.04)
     assert np.linalg.norm(X[:3]) <= cfg.tol_translation
     assert np.degrees(np.linalg.norm(X[3:])) <= cfg.tol_rotation_deg
 
@@ -246,13 +246,15 @@ def test_options_and_names():
     # keys of the earlier layout name their new place
     from vismem.config import Config
 
-    with pytest.raises(ConfigError, match=r"servo.stall_steps moved to servo.progress.stall_steps"):
+    with pytest.raises(ConfigError, match=r"servo.stall_steps moved to servo.progress.stall_s"):
         Config({"servo": {"stall_steps": 5}})
+    with pytest.raises(ConfigError, match=r"servo.progress.stall_steps moved to .*stall_s"):
+        Config({"servo": {"progress": {"stall_steps": 5}}})
     with pytest.raises(ConfigError, match=r"servo.final_gain moved to servo.final.gain"):
         Config({"servo": {"final_gain": 1.0}})
     with pytest.raises(ConfigError, match=r"ibvs_switching.stall_steps moved to servo.progress"):
         Config({"ibvs_switching": {"stall_steps": 5}})
-    assert Config({"servo": {"progress": {"stall_steps": 5}}}).servo.progress.stall_steps == 5
+    assert Config({"servo": {"progress": {"stall_s": 5.0}}}).servo.progress.stall_s == 5.0
     assert IBVSSequentialController.method == "ibvs-sequential"
     assert IBVSSwitchingController.method == "ibvs-switching"
 

@@ -20,7 +20,7 @@ import copy
 
 import numpy as np
 import pytest
-from servo_fixtures import make_path, pose
+from servo_fixtures import make_path, pose, resample_by_arc_length
 
 from vismem.servo.baselines import make_baseline
 from vismem.servo.config import ServoConfig
@@ -87,13 +87,6 @@ def runs_shifted():
 
 def _positions(res) -> np.ndarray:
     return np.array([T[:3, 3] for T in res.rows["w_T_c"]])
-
-
-def resample_by_arc_length(P: np.ndarray, n: int = 500) -> tuple[np.ndarray, float]:
-    """``n`` points equally spaced along the polyline ``P`` (m, 3), and its length."""
-    s = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(P, axis=0), axis=1))]
-    u = np.linspace(0.0, s[-1], n)
-    return np.column_stack([np.interp(u, s, P[:, k]) for k in range(P.shape[1])]), float(s[-1])
 
 
 def test_resampling_is_by_arc_length():

@@ -183,7 +183,7 @@ def test_occluder_crossing_the_image_is_survived():
 
 def test_blank_images_fail_as_lost():
     sp = _path("small")
-    ctrl = PotentialController(sp.path, sp.renderer.K, servo(perception={"max_blind_steps": 5}))
+    ctrl = PotentialController(sp.path, sp.renderer.K, servo(perception={"max_blind_s": 0.2}))
     blank = np.full((480, 640), 128, np.uint8)
     out = None
     for _ in range(10):

@@ -6,7 +6,7 @@ same thing and end the same way: the same :class:`~vismem.servo.perception.Perce
 (KLT tracking with forward–backward check, homographies ``t_G_i`` direct from ≥ N_h
 tracked points or composed, predicted entries refined on their path image, C_free and
 the visibility rule), the same :class:`~vismem.servo.final_law.FinalLaw` with its one
-switch rule and convergence rule (the mean of the last ``final.hold_steps`` estimates of
+switch rule and convergence rule (the mean of the estimates over ``final.hold_s`` of
 X_t within both tolerances), and the same :class:`~vismem.servo.progress.Progress`
 stall detector, all configured by the ``servo`` section; only the law before the final
 one is theirs: IBVS towards the path images instead of i*, the potential and its force.
@@ -79,6 +79,7 @@ from vismem.servo.config import ServoConfig
 from vismem.servo.controller import ServoController
 from vismem.servo.ibvs_plan import HALF_TURN_TIE_RAD, Segment, plan_segments, profile
 from vismem.servo.perception import PerceptionRecord
+from vismem.servo.progress import periods
 from vismem.servo.record import StepOutput
 
 __all__ = [
@@ -97,8 +98,9 @@ Interaction = Literal["current", "desired", "mean"]
 
 #: the stall rule is the shared one now
 MOVED_STALL_KEYS = {
-    "stall_steps": "servo.progress.stall_steps",
+    "stall_steps": "servo.progress.stall_s (seconds now)",
     "stall_min_progress": "servo.progress.stall_min_progress",
+    "reach_hold_steps": "ibvs_sequential.reach_hold_s (seconds now)",
 }
 
 
@@ -144,13 +146,15 @@ class IBVSSequentialConfig:
         unit="px",
         min=0.0,
     )
-    reach_hold_steps: int = option(
-        2, doc="consecutive steps within reach_tol_px to count ψ_{i+1} as reached", min=1
+    reach_hold_s: float = option(
+        0.08,
+        doc="time within reach_tol_px to count ψ_{i+1} as reached (at least one image)",
+        unit="s",
+        min=0.0,
     )
     min_points: int = option(
         6,
-        doc="fewer servoed points than this for servo.perception.max_blind_steps steps: "
-        "fail 'lost'",
+        doc="fewer servoed points than this for servo.perception.max_blind_s: fail 'lost'",
         min=4,
     )
 
@@ -189,8 +193,7 @@ class IBVSSwitchingConfig:
     )
     min_points: int = option(
         6,
-        doc="fewer servoed points than this for servo.perception.max_blind_steps steps: "
-        "fail 'lost'",
+        doc="fewer servoed points than this for servo.perception.max_blind_s: fail 'lost'",
         min=4,
     )
 
@@ -210,8 +213,9 @@ class _IBVSAlongPath(ServoController):
         cfg,
         shared: ServoConfig | None = None,
         J_r: np.ndarray | None = None,
+        dt_s: float = 0.04,
     ):
-        super().__init__(path, K_camera, shared or ServoConfig(), J_r)
+        super().__init__(path, K_camera, shared or ServoConfig(), J_r, dt_s)
         self.bcfg = cfg
         #: current segment i: servo M_i towards ψ{i+1}
         self.segment = 0
@@ -271,7 +275,7 @@ class _IBVSAlongPath(ServoController):
         if self.progress.stalled and self.status == "running":
             self.status = "failed"
             self.reason = (
-                f"stall: no progress for {self.progress.idle_steps} steps in the "
+                f"stall: no progress for {self.progress.idle_steps * self.dt_s:.3g} s in the "
                 f"{self.phase} phase (segment {self.segment} → ψ{self.segment + 1}, "
                 f"{what}={value:.3g})"
             )
@@ -282,7 +286,7 @@ class _IBVSAlongPath(ServoController):
             self._few = 0
             return False
         self._few += 1
-        if self._few > self.cfg.perception.max_blind_steps:
+        if self._few > self.perception.max_blind:
             self.status = "failed"
             self.reason = (
                 f"lost: fewer than {self.bcfg.min_points} points of M_{self.segment} visible "
@@ -308,7 +312,7 @@ class _IBVSAlongPath(ServoController):
         tm = rec.timings
         t4 = time.perf_counter()
         if rec.blind:
-            # the camera stops ('lost' past max_blind_steps)
+            # the camera stops ('lost' past max_blind_s)
             if rec.failure:
                 self.status, self.reason = "failed", rec.failure
             self._on_blind()
@@ -405,8 +409,8 @@ class IBVSSequentialController(_IBVSAlongPath):
         J_r: np.ndarray | None = None,
     ):
         cfg = cfg or IBVSSequentialConfig()
-        super().__init__(path, K_camera, cfg, shared, J_r)
-        self.dt_s = float(dt_s)
+        super().__init__(path, K_camera, cfg, shared, J_r, dt_s)
+        self.reach_hold = periods(cfg.reach_hold_s, self.dt_s)
         self.plan = plan_segments(
             path,
             self.cfg.plane_distance_m,
@@ -456,7 +460,7 @@ class IBVSSequentialController(_IBVSAlongPath):
             self._stall(2 * i + 1, err, "error_px")
             return u, err, sigma, len(rows), star_uv
         self._within = self._within + 1 if err <= c.reach_tol_px else 0
-        if self._within >= c.reach_hold_steps:
+        if self._within >= self.reach_hold:
             self.segment_log[-1][2] = self.k
             self.segment += 1
             self._seg_start = self.k + 1
@@ -471,8 +475,8 @@ class IBVSSequentialController(_IBVSAlongPath):
 class IBVSSwitchingController(_IBVSAlongPath):
     """``ibvs-switching`` (the paper's second baseline); see the module docstring.
 
-    Parameters are those of :class:`IBVSSequentialController` (``dt_s`` is ignored:
-    nothing is planned in time).
+    Parameters are those of :class:`IBVSSequentialController` (nothing is planned in
+    time: ``dt_s`` only counts the rules set in seconds).
     """
 
     method = "ibvs-switching"
@@ -483,10 +487,10 @@ class IBVSSwitchingController(_IBVSAlongPath):
         K_camera: np.ndarray,
         cfg: IBVSSwitchingConfig | None = None,
         shared: ServoConfig | None = None,
-        dt_s: float | None = None,
+        dt_s: float = 0.04,
         J_r: np.ndarray | None = None,
     ):
-        super().__init__(path, K_camera, cfg or IBVSSwitchingConfig(), shared, J_r)
+        super().__init__(path, K_camera, cfg or IBVSSwitchingConfig(), shared, J_r, dt_s)
         self._M_sizes = self.parts.points.in_M.sum(axis=1)
 
     def _path_phase(self, rec):

@@ -22,7 +22,6 @@ _FINAL = {
     "final_gain": "gain",
     "final_tol_translation": "tol_translation",
     "final_tol_rotation_deg": "tol_rotation_deg",
-    "final_hold_steps": "hold_steps",
     "final_switch_overlap": "switch_overlap",
     "final_switch_min_points": "switch_min_points",
 }
@@ -38,7 +37,12 @@ class ServoConfig:
         **{f.name: f"servo.potential.{f.name}" for f in fields(PotentialLawConfig)},
         "appearance_gain": "servo.potential.distance_gain and servo.potential.tilt_gain",
         **{k: f"servo.final.{v}" for k, v in _FINAL.items()},
-        "stall_steps": "servo.progress.stall_steps",
+        "stall_steps": "servo.progress.stall_s (seconds now)",
+        "max_blind_steps": "servo.perception.max_blind_s (seconds now)",
+        "max_entries_per_step": "servo.perception.max_entries_per_s (per second now)",
+        "entry_cooldown_steps": "servo.perception.entry_cooldown_s (seconds now)",
+        "anchor_every": "servo.perception.anchor_period_s (seconds now)",
+        "final_hold_steps": "servo.final.hold_s (seconds now)",
         "stall_min_progress": "servo.progress.stall_min_progress",
     }
 

@@ -17,7 +17,7 @@ The baselines (:mod:`vismem.servo.baselines`) compose the same perception, final
 and progress with their own IBVS laws. Losing the view: while no M_i has N_M visible
 points (after the view was once seen) the camera stops, i* is kept and the points are
 searched for with the last good homographies; such a step makes no progress, and
-after ``progress.stall_steps`` of them the run fails "lost". Failures are statuses with a
+after ``progress.stall_s`` of them the run fails "lost". Failures are statuses with a
 reason, never exceptions: "stall: ...", "lost: ...". The controller never reads
 simulator ground truth: it sees the images, the path, the intrinsics and its config.
 """
@@ -70,6 +70,8 @@ class ServoParts:
     J_r
         Optional robot Jacobian (6×m): metric camera twist = J_r u for the robot command
         u; None for a camera with 6 degrees of freedom (u is the twist).
+    dt_s
+        The control period: the rules set in seconds are counted in periods of it.
     """
 
     def __init__(
@@ -78,6 +80,7 @@ class ServoParts:
         K_camera: np.ndarray,
         cfg: ServoConfig,
         J_r: np.ndarray | None = None,
+        dt_s: float = 0.04,
     ):
         pc = cfg.perception
         self.cfg = cfg
@@ -91,9 +94,10 @@ class ServoParts:
             cfg.final.switch_min_points,
         )
         self.N = path.N
-        self.perception = Perception(self.points, K_camera, pc)
-        self.final = FinalLaw(cfg.final, self.points.n_final_eff)
-        self.progress = Progress(cfg.progress)
+        self.dt_s = float(dt_s)
+        self.perception = Perception(self.points, K_camera, pc, self.dt_s)
+        self.final = FinalLaw(cfg.final, self.points.n_final_eff, self.dt_s)
+        self.progress = Progress(cfg.progress, self.dt_s)
         self.J_r = None if J_r is None else np.asarray(J_r, float)
         #: J_s: the robot Jacobian for scaled twists (v/d, ω); None for a 6-DOF camera
         self.J_s = None if J_r is None else scaled_jacobian(self.J_r, cfg.plane_distance_m)
@@ -112,9 +116,12 @@ class ServoController:
     #: the phase before the final law
     first_phase = "?"
 
-    def __init__(self, path: ImagePath, K_camera: np.ndarray, cfg: ServoConfig, J_r=None):
+    def __init__(
+        self, path: ImagePath, K_camera: np.ndarray, cfg: ServoConfig, J_r=None, dt_s=0.04
+    ):
         self.cfg = cfg
-        self.parts = ServoParts(path, K_camera, cfg, J_r)
+        self.parts = ServoParts(path, K_camera, cfg, J_r, dt_s)
+        self.dt_s = self.parts.dt_s
         self.perception = self.parts.perception
         self.final = self.parts.final
         self.progress = self.parts.progress
@@ -141,6 +148,8 @@ class PotentialController(ServoController):
         Options (:class:`~vismem.servo.config.ServoConfig`).
     J_r
         Optional robot Jacobian (see :class:`ServoParts`).
+    dt_s
+        The control period (the loop's ``dt_s``).
     """
 
     method = "potential"
@@ -152,8 +161,9 @@ class PotentialController(ServoController):
         K_camera: np.ndarray,
         cfg: ServoConfig | None = None,
         J_r: np.ndarray | None = None,
+        dt_s: float = 0.04,
     ):
-        super().__init__(path, K_camera, cfg or ServoConfig(), J_r)
+        super().__init__(path, K_camera, cfg or ServoConfig(), J_r, dt_s)
         self.law = PotentialLaw(self.cfg.potential, self.parts.points.n_m_eff)
 
     @property
@@ -197,11 +207,7 @@ class PotentialController(ServoController):
         per.view_regained()
         i_star = law.select(rec)
         overlap = per.overlap_N()
-        if (
-            self.phase == "potential"
-            and self.progress.idle_steps >= cfg.progress.stall_steps // 2
-            and law.escalate()
-        ):
+        if self.phase == "potential" and self.progress.half_stalled and law.escalate():
             # a local minimum: attract the next set from now on (until i* changes), with a
             # fresh stall budget since V now measures other points
             self.progress.reset(self.progress.rank)
@@ -233,8 +239,8 @@ class PotentialController(ServoController):
             self.status = "failed"
             what = f"V={V:.3g}" if self.phase == "potential" else f"|X_t|={final_err:.3g}"
             self.reason = (
-                f"stall: no progress for {self.progress.idle_steps} steps in the {self.phase} "
-                f"phase (i*={i_star}, {what}, {len(att_uv)} points to attract)"
+                f"stall: no progress for {self.progress.idle_steps * self.dt_s:.3g} s in the "
+                f"{self.phase} phase (i*={i_star}, {what}, {len(att_uv)} points to attract)"
             )
         if self.status != "running":
             u = np.zeros_like(u)

@@ -2,7 +2,7 @@
 
 Every method ends with it: once the view is close to ψN (:meth:`FinalLaw.should_start`)
 the camera is driven by F_a = -ε X_t on the decomposition of ``t_H_N`` (sign convention
-in :mod:`vismem.control`) until the mean of the last ``hold_steps`` estimates of X_t is
+in :mod:`vismem.control`) until the mean of the estimates of X_t over ``hold_s`` is
 within both tolerances.
 """
 
@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 
@@ -17,11 +18,14 @@ from vismem.control import final_law
 from vismem.geometry import theta_u
 from vismem.options import option
 from vismem.servo.perception import H_DIRECT, H_NONE, PerceptionRecord, plane_tilt_deg
+from vismem.servo.progress import periods
 
 
 @dataclass(frozen=True)
 class FinalLawConfig:
     """The final 2.5D law, when it starts and when it has converged."""
+
+    MOVED_KEYS: ClassVar[dict[str, str]] = {"hold_steps": "servo.final.hold_s (seconds)"}
 
     gain: float = option(2.0, doc="ε of the final 2.5D law F_a = -ε X_t", unit="1/s", min=0.0)
     tol_translation: float = option(
@@ -30,14 +34,15 @@ class FinalLawConfig:
     tol_rotation_deg: float = option(
         0.02, doc="convergence: rotation angle of t_H_N below this", unit="deg", min=0.0
     )
-    hold_steps: int = option(
-        8,
-        doc="convergence: the mean of the last this many estimates of X_t within both tolerances",
-        min=1,
+    hold_s: float = option(
+        0.32,
+        doc="convergence: the mean of the estimates of X_t over this long within both tolerances",
+        unit="s",
+        min=0.0,
     )
     hold: bool = option(
         True,
-        doc="safeguard: convergence on the mean of the last hold_steps estimates of X_t; "
+        doc="safeguard: convergence on the mean of the estimates of X_t over hold_s; "
         "off: on one estimate",
     )
     switch_overlap: float = option(
@@ -60,7 +65,7 @@ class FinalStep:
     twist_scaled: np.ndarray
     #: |X_t| of this step's estimate (t/d and θu stacked); NaN when ψN is lost
     error: float
-    #: |mean of the last ``hold_steps`` estimates of X_t|, what convergence reads
+    #: |mean of the estimates of X_t over hold_s|, what convergence reads
     mean_error: float
     #: tilt of the optical axis from the plane normal of t_H_N, degrees (NaN when lost)
     tilt_deg: float
@@ -75,11 +80,13 @@ class FinalStep:
 class FinalLaw:
     """F_a = -ε X_t on t_H_N, with the hold rule for convergence; see the module docstring."""
 
-    def __init__(self, cfg: FinalLawConfig, n_final_eff: int):
+    def __init__(self, cfg: FinalLawConfig, n_final_eff: int, dt_s: float):
         self.cfg = cfg
+        #: estimates of X_t the hold rule averages (hold_s in control periods)
+        self.hold_steps = periods(cfg.hold_s, dt_s) if cfg.hold else 1
         #: visible points of ψN needed to start (``switch_min_points``, less for a small ψN)
         self.n_min = n_final_eff
-        #: the last ``hold_steps`` estimates of X_t
+        #: the last :attr:`hold_steps` estimates of X_t
         self.X: list[np.ndarray] = []
 
     def should_start(self, rec: PerceptionRecord, done: bool) -> bool:
@@ -97,7 +104,7 @@ class FinalLaw:
     def step(self, rec: PerceptionRecord) -> FinalStep:
         """The 2.5D law F_a = -ε X_t on the decomposition of t_H_N.
 
-        Converged (``converged``, zero twist) once the mean of the last ``hold_steps``
+        Converged (``converged``, zero twist) once the mean of the last :attr:`hold_steps`
         estimates of X_t has |t/d| ≤ ``tol_translation`` and an angle ≤
         ``tol_rotation_deg``: image noise makes a single estimate of a near-identity pose
         jitter by ~0.02°. ``lost`` when ψN's points left the view.
@@ -113,7 +120,7 @@ class FinalLaw:
         tilt = plane_tilt_deg(dec)
         err = float(np.linalg.norm(np.r_[dec.t_over_d, tu]))
         self.X.append(np.r_[dec.t_over_d, tu])
-        hold = cfg.hold_steps if cfg.hold else 1
+        hold = self.hold_steps
         self.X = self.X[-hold:]
         X_mean = np.mean(self.X, axis=0)
         within = (

@@ -37,6 +37,7 @@ from __future__ import annotations
 import dataclasses
 import time
 from dataclasses import dataclass, field
+from typing import ClassVar
 
 import cv2
 import numpy as np
@@ -52,6 +53,7 @@ from vismem.geometry import (
 )
 from vismem.options import option
 from vismem.servo.path_points import PathPoints, spread
+from vismem.servo.progress import periods
 from vismem.tracking import (
     KLTTracker,
     TrackerConfig,
@@ -68,6 +70,13 @@ H_SOURCE_NAMES = {H_NONE: "none", H_DIRECT: "direct", H_COMPOSED: "composed"}
 @dataclass(frozen=True)
 class PerceptionConfig:
     """Tracking, homographies, entering points, the visibility rule, losing the view."""
+
+    MOVED_KEYS: ClassVar[dict[str, str]] = {
+        "max_blind_steps": "servo.perception.max_blind_s (seconds)",
+        "max_entries_per_step": "servo.perception.max_entries_per_s (per second)",
+        "entry_cooldown_steps": "servo.perception.entry_cooldown_s (seconds)",
+        "anchor_every": "servo.perception.anchor_period_s (seconds)",
+    }
 
     c_free_margin_px: tuple[float, float, float, float] = option(
         (40.0, 40.0, 40.0, 40.0),
@@ -103,11 +112,12 @@ class PerceptionConfig:
         min=0.0,
         max=1.0,
     )
-    max_blind_steps: int = option(
-        50,
-        doc="fail with 'lost' after this many steps without any direct t_H_i (meanwhile the "
+    max_blind_s: float = option(
+        2.0,
+        doc="fail with 'lost' after this long without any direct t_H_i (meanwhile the "
         "camera stops and the points are searched for again with the last good homographies)",
-        min=1,
+        unit="s",
+        min=1e-3,
     )
     blind_search_px: int = option(
         12,
@@ -119,18 +129,23 @@ class PerceptionConfig:
     max_points_per_set: int = option(
         80, doc="points of each matching set M_i used, at most (spread over ψ_i)", min=4
     )
-    max_entries_per_step: int = option(
-        40, doc="predicted points refined and added per step at most", min=1
+    max_entries_per_s: float = option(
+        1000.0,
+        doc="predicted points refined and added per second at most (per image: this × dt)",
+        unit="1/s",
+        min=1.0,
     )
-    entry_cooldown_steps: int = option(
-        8, doc="steps before a rejected entering point is tried again", min=0
+    entry_cooldown_s: float = option(
+        0.32, doc="time before a rejected entering point is tried again", unit="s", min=0.0
     )
     anchor_per_step: int = option(
         20,
         doc="tracked points re-aligned on their path image per anchoring step (against KLT drift)",
         min=0,
     )
-    anchor_every: int = option(2, doc="re-anchor every n-th step", min=1)
+    anchor_period_s: float = option(
+        0.08, doc="re-anchor every this long (at least every image)", unit="s", min=0.0
+    )
     max_fit_points: int = option(
         80,
         doc="points used by the least-squares fit of a direct t_G_i (all for t_G_N in the "
@@ -278,8 +293,15 @@ class Perception:
         :class:`PerceptionConfig`.
     """
 
-    def __init__(self, points: PathPoints, K_camera: np.ndarray, cfg: PerceptionConfig):
+    def __init__(
+        self, points: PathPoints, K_camera: np.ndarray, cfg: PerceptionConfig, dt_s: float
+    ):
         self.cfg = cfg
+        # the rules in seconds, counted in control periods
+        self.max_blind = periods(cfg.max_blind_s, dt_s)
+        self.max_entries = max(1, int(round(cfg.max_entries_per_s * dt_s)))
+        self.cooldown_steps = int(round(cfg.entry_cooldown_s / dt_s))
+        self.anchor_every = periods(cfg.anchor_period_s, dt_s)
         self.pts = points
         self.path = points.path
         self.N = N = points.N
@@ -509,7 +531,7 @@ class Perception:
         if n == 0:
             return
         budget = cfg.anchor_per_step_final if self.final else cfg.anchor_per_step
-        if self.k % cfg.anchor_every:
+        if self.k % self.anchor_every:
             return
         if self.final and self.H_src[self.N] == H_DIRECT:
             # the final law reads t_H_N: locate ψN's points on ψN's own templates, so that at
@@ -558,7 +580,7 @@ class Perception:
         if blind:
             # predictions from the last homographies may be several pixels off: search wider
             tracker_cfg = dataclasses.replace(tracker_cfg, search_px=cfg.blind_search_px)
-        excess = len(self.trk_g) + cfg.max_entries_per_step - cfg.max_tracked
+        excess = len(self.trk_g) + self.max_entries - cfg.max_tracked
         if excess > 0:
             # at the cap: the points of sets already passed (no image beyond i*) make room
             old = np.flatnonzero(pts.latest[self.trk_g] <= self.focus)
@@ -567,7 +589,7 @@ class Perception:
                 keep = np.ones(len(self.trk_g), bool)
                 keep[drop] = False
                 self._keep_tracked(keep)
-        room = min(cfg.max_entries_per_step, cfg.max_tracked - len(self.trk_g))
+        room = min(self.max_entries, cfg.max_tracked - len(self.trk_g))
         if room <= 0:
             return
         # preferred source image per point: direct ones by inliers, then composed ones near i*
@@ -612,7 +634,7 @@ class Perception:
                 image, uv[m], self.path.images[int(i)].image, uv_i, self.G[int(i)], tracker_cfg
             )
             gm = g[m]
-            self.cooldown[gm[~ok]] = self.k + cfg.entry_cooldown_steps
+            self.cooldown[gm[~ok]] = self.k + self.cooldown_steps
             if ok.any():
                 self._add_tracked(gm[ok], uv_r[ok], np.full(int(ok.sum()), int(i), np.int64))
 
@@ -664,7 +686,7 @@ class Perception:
         fits, the entries and the removal of passed points follow it; ``final`` is the final
         phase (t_G_N on all its points, ψN's own templates). When blind (no direct t_G_i)
         the last good homographies keep predicting the entries, the blind step is counted
-        (``max_blind_steps``, ``failure`` past it) and the camera must stop.
+        (``max_blind_s``, ``failure`` past it) and the camera must stop.
         """
         N = self.N
         self.focus, self.final = int(focus), bool(final)
@@ -689,7 +711,7 @@ class Perception:
             t3 = time.perf_counter()
             self.view_lost(blind=True)
             failure = ""
-            if self._blind > self.cfg.max_blind_steps:
+            if self._blind > self.max_blind:
                 failure = (
                     f"lost: no path image has {self.cfg.n_h} tracked points for {self._blind} steps"
                 )

@@ -5,7 +5,7 @@
    (predicted through ``t_H_{i*+1}``); when M_{i*} has (almost) none left
    outside, the next sets' points are attracted too (predicted by composed
    homographies), which removes the stall of DESIGN.md §3 ("next sets"); after
-   ``stall_steps // 2`` steps without progress the next set replaces M_{i*}
+   ``progress.stall_s / 2`` without progress the next set replaces M_{i*}
    ("escalation"); with ``attract: all`` every point of M_{i*} is in the sum, as in
    the paper's eq. 6;
 6. the force (v/d, ω) = −ε L⁺ ∇V with L = [S Q], ρ from the decomposition of
@@ -112,7 +112,7 @@ class PotentialLawConfig:
     )
     escalation: bool = option(
         True,
-        doc="safeguard: after progress.stall_steps/2 steps without progress the next set "
+        doc="safeguard: after progress.stall_s/2 without progress the next set "
         "replaces M_{i*} (a local minimum)",
     )
 

@@ -4,12 +4,14 @@ Progress along the path is a higher *rank* (the potential's i*, a baseline's seg
 the final phase), or at the same rank a *value* that falls (V, an IBVS error, |X_t|)
 below its value at the last progress by ``stall_min_progress`` of it, or more visible
 points *ahead* than ever at this rank. A
-controller fails with "stall" once there was no progress for ``stall_steps`` steps.
+controller fails with "stall" once there was no progress for ``stall_s`` seconds (counted
+in control periods: ``round(stall_s / dt)`` steps, so the rule does not depend on the rate).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 
@@ -20,8 +22,10 @@ from vismem.options import option
 class ProgressConfig:
     """The stall rule shared by the three methods."""
 
-    stall_steps: int = option(
-        100, doc="fail with 'stall' after this many steps without progress", min=1
+    MOVED_KEYS: ClassVar[dict[str, str]] = {"stall_steps": "servo.progress.stall_s (seconds)"}
+
+    stall_s: float = option(
+        4.0, doc="fail with 'stall' after this long without progress", unit="s", min=1e-3
     )
     stall_min_progress: float = option(
         0.01,
@@ -31,11 +35,18 @@ class ProgressConfig:
     )
 
 
+def periods(seconds: float, dt_s: float) -> int:
+    """Control periods in ``seconds`` (at least one): how a rule in seconds is counted."""
+    return max(1, int(round(seconds / dt_s)))
+
+
 class Progress:
     """Counts the steps since the last progress; see the module docstring."""
 
-    def __init__(self, cfg: ProgressConfig):
+    def __init__(self, cfg: ProgressConfig, dt_s: float):
         self.cfg = cfg
+        #: the stall limit in control periods
+        self.stall_steps = periods(cfg.stall_s, dt_s)
         self.reset()
 
     def reset(self, rank: int = -1) -> None:
@@ -65,4 +76,9 @@ class Progress:
 
     @property
     def stalled(self) -> bool:
-        return self.idle_steps >= self.cfg.stall_steps
+        return self.idle_steps >= self.stall_steps
+
+    @property
+    def half_stalled(self) -> bool:
+        """Half the stall time without progress (when the potential escalates)."""
+        return self.idle_steps >= self.stall_steps // 2

@@ -41,7 +41,7 @@ def make_controller(method: str, config: Config, path, K: np.ndarray):
     if method == "potential":
         from vismem.servo.controller import PotentialController
 
-        return PotentialController(path, K, config.servo)
+        return PotentialController(path, K, config.servo, dt_s=config.loop.dt_s)
     from vismem.servo.baselines import make_baseline
     from vismem.servo.speed_profile import method_options
 
