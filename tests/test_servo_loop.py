@@ -101,11 +101,14 @@ def test_stall_naive_choice_stops_fix_converges():
     """DESIGN.md §3 'Stall': ψ0 and ψ2 share nothing; once M_0 is inside C_free the naive
     law has no force. Attracting the next set, predicted by composition, removes it."""
     sp = _path("line")
-    res, outs = _run(sp, servo(potential={"next_sets": False}))
+    res, outs = _run(sp, servo(potential={"next_sets": False, "escalation": False}))
     assert not res.converged
     assert res.reason.startswith("stall")
     assert res.summary["path_length_m"] < 0.05  # the camera never left ψ0
     assert all(o.i_star == 0 for o in outs)
+    # escalation alone (the next set replaces M_0 once it stalls) gets there too
+    res, _ = _run(sp, servo(potential={"next_sets": False}))
+    assert res.converged, res.reason
     res, outs = _run(sp)
     assert res.converged, res.reason
     assert res.summary["final_error_mm"] <= 1.0 and res.summary["final_error_deg"] <= 0.1
