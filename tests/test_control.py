@@ -153,6 +153,32 @@ def test_potential_force_descends_V(rng):
         assert gxy.ravel() @ (L @ F) < 0  # dV/dt = ∇Vᵀ L F
 
 
+def test_potential_force_through_a_robot_jacobian(rng):
+    """u = -ε (L J_s)⁺ ∇V: with J_r = I (a 6-DOF camera) the metric twist is the one of the
+    law without a Jacobian (plain pseudo-inverse); with a 2-DOF robot (forward speed and
+    yaw rate) the camera twist stays in J_r's span and still descends V."""
+    from vismem.control import scaled_jacobian
+
+    d_hat = 0.3
+    uv = rng.uniform(-150, 800, size=(15, 2))
+    xy = pixel_to_normalised(K, uv)
+    rho = rng.uniform(0.8, 1.2, len(uv))
+    _, grad = visibility_potential(uv, C_FREE, 0.05, 0.5)
+    gxy = grad_uv_to_xy(grad, K)
+    F = potential_force(xy, rho, gxy, 1.0, mu=0.0)
+    J_s = scaled_jacobian(np.eye(6), d_hat)
+    u = potential_force(xy, rho, gxy, 1.0, mu=0.0, J=J_s)
+    np.testing.assert_allclose(u, np.r_[d_hat * F[:3], F[3:]], rtol=1e-9, atol=1e-12)
+    J_r = np.zeros((6, 2))
+    J_r[2, 0] = 1.0  # forward speed along the optical axis (a camera looking ahead)
+    J_r[4, 1] = 1.0  # and a turn about the camera's y axis
+    J_s = scaled_jacobian(J_r, d_hat)
+    u = potential_force(xy, rho, gxy, 1.0, mu=0.0, J=J_s)
+    assert u.shape == (2,)
+    L = interaction_matrix_scaled(xy, rho)
+    assert gxy.ravel() @ (L @ (J_s @ u)) < 0
+
+
 # --------------------------------------------------------------------------- 2.5D law
 
 
