@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import shutil
 from html.parser import HTMLParser
 from pathlib import Path
@@ -228,6 +229,13 @@ def test_servo_params_from_attrs_config_or_defaults(built):
     k, t, C, src = loading.servo_params(run, (320, 240))
     assert (k, t) == (loading.DEFAULT_K, loading.DEFAULT_T)
     assert C == (40.0, 279.0, 40.0, 199.0) and src.startswith("defaults")
+    # a config that groups the controller's keys by part (servo.perception, .potential, …)
+    run.extra["config_yaml"] = (
+        "servo: {perception: {c_free_margin_px: [10, 20, 30, 40]}, potential: {k: 0.2, n_m: 7}}\n"
+    )
+    k, t, C, src = loading.servo_params(run, (320, 240))
+    assert (k, t) == (0.2, loading.DEFAULT_T) and C == (10.0, 299.0, 30.0, 199.0)
+    assert loading.lookup_int(run, ("N_M", "n_m")) == 7
 
 
 def test_fmt():
@@ -343,6 +351,24 @@ def test_gif_has_at_most_the_frame_budget(built):
     run = read_run(ws.run(TASK, "potential"))
     with Image.open(index.parent / "anim_potential.gif") as im:
         assert im.n_frames == min(len(run.anim_steps), build_beyond.MAX_ANIM_FRAMES)
+
+
+def test_an_extra_method_has_the_same_colour_in_every_process():
+    import subprocess
+    import sys
+
+    code = "from vismem.report.figures.style import style; print(style('my-method')[0])"
+    colours = {
+        subprocess.run(
+            [sys.executable, "-c", code],
+            env={**os.environ, "PYTHONHASHSEED": seed},
+            capture_output=True,
+            text=True,
+            check=True,
+        ).stdout.strip()
+        for seed in ("1", "2", "3")
+    }
+    assert len(colours) == 1 and colours.pop().startswith("tab:")
 
 
 def test_image_labels():

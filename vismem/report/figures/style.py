@@ -7,6 +7,7 @@ Image-plane plots use pixel coordinates with v growing downwards, as in the imag
 
 from __future__ import annotations
 
+import zlib
 from pathlib import Path
 
 import matplotlib
@@ -31,7 +32,8 @@ def style(method: str) -> tuple[str, str]:
     """(colour, label) of a method."""
     if method in METHOD_STYLE:
         return METHOD_STYLE[method]
-    return _EXTRA_COLOURS[hash(method) % len(_EXTRA_COLOURS)], method
+    # crc32, not hash(): str hashes change between processes, and so would the report
+    return _EXTRA_COLOURS[zlib.crc32(method.encode()) % len(_EXTRA_COLOURS)], method
 
 
 def image_label(i: int) -> str:
