@@ -89,8 +89,6 @@ class Spec:
     method: str
     #: ((section, key, value), ...)
     overrides: tuple = ()
-    #: (kind, value) of a prototype law of ``law_variants.py``, or None
-    law: tuple | None = None
     #: the sweep's threshold N, or None
     threshold: int | None = None
     doc: str = ""
@@ -99,23 +97,24 @@ class Spec:
 #: variants that can be named on the command line (besides ``METHOD+section.key=value``)
 VARIANTS = {
     "potential-core50": Spec(
-        "potential-core50", "potential", law=("core", 0.5),
+        "potential-core50", "potential", (("servo", "potential.core_fraction", 0.5),),
         doc="attracts only each set's core: the points nearest its centroid whose bounding box "
-        "covers ≤ 50 % of C_free",
+        "covers ≤ 50 % of C_free (`servo.potential.core_fraction: 0.5`)",
     ),
     "potential-core25": Spec(
-        "potential-core25", "potential", law=("core", 0.25),
+        "potential-core25", "potential", (("servo", "potential.core_fraction", 0.25),),
         doc="attracts only each set's core: the points nearest its centroid whose bounding box "
-        "covers ≤ 25 % of C_free",
+        "covers ≤ 25 % of C_free (`servo.potential.core_fraction: 0.25`)",
     ),
     "potential-lookahead50": Spec(
-        "potential-lookahead50", "potential", law=("lookahead", 0.5),
+        "potential-lookahead50", "potential", (("servo", "potential.lookahead", 0.5),),
         doc="look-ahead: half of M_{i*+1}'s outside points (evenly spread) attracted with "
-        "M_{i*}'s",
+        "M_{i*}'s (`servo.potential.lookahead: 0.5`)",
     ),
     "potential-lookahead100": Spec(
-        "potential-lookahead100", "potential", law=("lookahead", 1.0),
-        doc="look-ahead: all of M_{i*+1}'s outside points attracted with M_{i*}'s",
+        "potential-lookahead100", "potential", (("servo", "potential.lookahead", 1.0),),
+        doc="look-ahead: all of M_{i*+1}'s outside points attracted with M_{i*}'s "
+        "(`servo.potential.lookahead: 1`)",
     ),
 }  # fmt: skip
 DEFAULT_VARIANTS = tuple(VARIANTS)
@@ -232,11 +231,7 @@ def with_key(obj, key: str, value, where: str):
 def controller_for(spec: Spec, cfg, path, K):
     from vismem.stages.servo_sim import make_controller
 
-    if spec.law is None:
-        return make_controller(spec.method, cfg, path, K)
-    from law_variants import make_law_controller
-
-    return make_law_controller(*spec.law, path, K, cfg.servo)
+    return make_controller(spec.method, cfg, path, K)
 
 
 # --- dispatch --------------------------------------------------------------------------------
@@ -355,8 +350,8 @@ NOT_IN_KEY = ("vismem/cli/", "vismem/report/", "vismem/stages/report.py")
 
 
 def code_key() -> str:
-    """What a cached row depends on: the files of vismem/ (but the CLI and the report), the
-    benchmark's law prototypes and the config, as git has them, uncommitted changes included."""
+    """What a cached row depends on: the files of vismem/ (but the CLI and the report) and the
+    config, as git has them, uncommitted changes included."""
     import hashlib
     import subprocess
 
@@ -364,7 +359,7 @@ def code_key() -> str:
         return subprocess.run(["git", *a], cwd=ROOT, capture_output=True, text=True).stdout
 
     files = [
-        f for f in git("ls-files", "vismem", "benchmarks/law_variants.py", "configs/paper.yaml")
+        f for f in git("ls-files", "vismem", "configs/paper.yaml")
         .splitlines() if not f.startswith(NOT_IN_KEY)
     ]  # fmt: skip
     h = hashlib.sha1(git("ls-files", "-s", *files).encode())
@@ -525,7 +520,7 @@ def main(argv: list[str] | None = None) -> Study:
     ap.add_argument("--workspace", type=Path, help="reuse/keep this workspace (default: temp); "
                     "paths planned there after its index are kept")  # fmt: skip
     ap.add_argument("--cache", type=Path, help="keep each run's row in this folder and reuse "
-                    "rows of the same code (vismem/, law_variants.py, the config)")  # fmt: skip
+                    "rows of the same code (vismem/, the config)")  # fmt: skip
     ap.add_argument("--out", type=Path, default=DOC, help="markdown file ('-': print only)")
     ap.add_argument("--csv", type=Path, default=CSV)
     ap.add_argument("--figures", type=Path, default=FIGURES)

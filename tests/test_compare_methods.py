@@ -75,7 +75,9 @@ def test_variant_names_parse():
     s = cm.parse_variant("ibvs-switching+ibvs_switching.switch_min_points=8")
     assert s.method == "ibvs-switching"
     assert s.overrides == (("ibvs_switching", "switch_min_points", 8),)
-    assert cm.parse_variant("potential-lookahead50").law == ("lookahead", 0.5)
+    assert cm.parse_variant("potential-lookahead50").overrides == (
+        ("servo", "potential.lookahead", 0.5),
+    )
     with pytest.raises(ValueError):
         cm.parse_variant("nonsense")
 
@@ -146,6 +148,11 @@ def test_with_key_sets_nested_and_moved_keys():
     assert out.robot.kind == "free" and out.loop.seed == 3
     with pytest.raises(KeyError):
         cm.with_key(cfg.servo, "no_such_key", 1, "servo")
+    # the registered variants are options of the potential law
+    core = cm.configured(cfg, cm.VARIANTS["potential-core25"], "native", "free", 0)
+    ahead = cm.configured(cfg, cm.VARIANTS["potential-lookahead100"], "native", "free", 0)
+    assert core.servo.potential.core_fraction == 0.25 and core.servo.potential.lookahead == 0
+    assert ahead.servo.potential.lookahead == 1.0 and ahead.servo.potential.core_fraction == 1
 
 
 def _row(task, label, pp, converged=True, min_visible=20, blind=0, threshold=""):
@@ -210,3 +217,32 @@ def test_analysis_on_rows_with_known_answers(tmp_path):
     assert "| batch | potential-x | yes | yes | 100 % | 0.941 [0.941, 0.941] vs" in text
     written = cm.figures(tmp_path, st.sweeps, st.aggs)
     assert [p.name for p in written] == ["compare_sweep.png", "compare_ratios.png"]
+
+
+def test_core_sets_keep_the_points_nearest_the_centroid():
+    from types import SimpleNamespace
+
+    from vismem.servo.potential_law import core_sets
+
+    # one set of 9 points in ψ1 (a 3×3 grid, 100 px apart, centred at (320, 240)) in a
+    # 640×480 image with no margins; by distance to the centroid: the centre (4), then its
+    # neighbours in index order (1, 3, 5, 7), then the corners
+    g = np.arange(9)
+    uv = np.array([[320 + 100 * i, 240 + 100 * j] for i in (-1, 0, 1) for j in (-1, 0, 1)], float)
+    pts = SimpleNamespace(
+        N=1,
+        in_M=np.ones((1, 9), bool),
+        path=SimpleNamespace(images=[None, SimpleNamespace(size=(640, 480))]),
+        uv=lambda i, gg: uv[gg],
+    )
+    full = core_sets(pts, (0, 0, 0, 0), 1, 1.0)
+    assert full[0].all()
+    # 1 % of 640×480 = 3072 px² admits only a zero-area box: the centre and its first
+    # neighbour (a segment); the next one makes it 100×100
+    tiny = core_sets(pts, (0, 0, 0, 0), 1, 0.01)
+    np.testing.assert_array_equal(np.flatnonzero(tiny[0]), [1, 4])
+    # 100×100 = 10000 px² ≤ 3.3 % of the image: three points
+    assert core_sets(pts, (0, 0, 0, 0), 1, 0.033)[0].sum() == 3
+    # at least n_min points whatever the budget
+    assert core_sets(pts, (0, 0, 0, 0), 5, 0.01)[0].sum() == 5
+    assert g.size == 9

@@ -116,9 +116,47 @@ class PotentialLawConfig:
         "replaces M_{i*} (a local minimum)",
     )
 
+    core_fraction: float = option(
+        1.0,
+        doc="vismem's variant, not the paper's (docs/EXPERIMENT-A.md): attract only each "
+        "set's core, the points of M_i nearest its centroid in ψ_{i+1} whose bounding box "
+        "covers at most this fraction of C_free (at least N_h of them); ≥ 1: the whole set",
+        min=0.0,
+    )
+    lookahead: float = option(
+        0.0,
+        doc="vismem's variant, not the paper's (docs/EXPERIMENT-A.md): this share of "
+        "M_{i*+1}'s points outside C_free (evenly spread) is attracted with M_{i*}'s; 0: none",
+        min=0.0,
+        max=1.0,
+    )
+
     MOVED_KEYS: ClassVar[dict[str, str]] = {
         "appearance_gain": "servo.potential.distance_gain and servo.potential.tilt_gain",
     }
+
+
+def core_sets(pts, margins, n_min: int, fraction: float) -> np.ndarray:
+    """(N, U) membership of each set's core: the points of M_i nearest the set's centroid in
+    ψ_{i+1} whose bounding box covers at most ``fraction`` of C_free (the image of ψ_{i+1}
+    less ``margins`` (left, right, top, bottom)), and at least ``n_min`` of them."""
+    ml, mr, mt, mb = margins
+    core = np.zeros_like(pts.in_M)
+    for j in range(pts.N):
+        g = np.flatnonzero(pts.in_M[j])
+        if not len(g):
+            continue
+        w, h = pts.path.images[j + 1].size
+        uv = pts.uv(j + 1, g)
+        order = np.argsort(np.linalg.norm(uv - uv.mean(axis=0), axis=1), kind="stable")
+        # bounding-box area of the k points nearest the centroid, for every k
+        lo = np.minimum.accumulate(uv[order], axis=0)
+        hi = np.maximum.accumulate(uv[order], axis=0)
+        area = np.prod(hi - lo, axis=1)
+        budget = fraction * (w - ml - mr) * (h - mt - mb)
+        k = max(int(np.sum(area <= budget)), min(len(g), n_min))
+        core[j, g[order[:k]]] = True
+    return core
 
 
 @dataclass
@@ -153,6 +191,8 @@ class PotentialLaw:
         self.i_star = 0
         #: i* at which the next set replaced M_{i*} (a local minimum), -1 if none
         self.escalated_at = -1
+        #: (N, U) membership of the attracted part of each set (``core_fraction``)
+        self._attract_M: np.ndarray | None = None
 
     def seen(self, rec: PerceptionRecord) -> np.ndarray:
         """Indices of the sets with N_M visible points (the selectable M_i)."""
@@ -195,8 +235,9 @@ class PotentialLaw:
         # C_free from here), the next set is attracted instead of it
         j = min(self.i_star + 1, N - 1) if self.stuck else self.i_star
         every = cfg.attract == "all"
+        in_M = self._attracted_sets(per)
         while j <= N - 1:
-            g = np.flatnonzero(pts.in_M[j] & ~per.tracked_flag)
+            g = np.flatnonzero(in_M[j] & ~per.tracked_flag)
             if per.G[j + 1] is not None and len(g):
                 uv, _, w = homography_jacobians(per.G[j + 1], pts.uv(j + 1, g))
                 ok = (w > 0) if every else (w > 0) & ~per.in_C_free(uv)
@@ -204,13 +245,43 @@ class PotentialLaw:
                     out.append(uv[ok])
                     total += int(ok.sum())
             if every:
-                out.append(per.trk_uv[pts.in_M[j, per.trk_g]])
+                out.append(per.trk_uv[in_M[j, per.trk_g]])
             sets.append(j)
             if not cfg.next_sets or total >= cfg.next_set_min_outside:
                 break
             j += 1
+        nxt = self._look_ahead(per, sets)
+        if len(nxt):
+            out.append(nxt)
+            sets.append(self.i_star + 1)
         uv = np.concatenate(out) if out else np.zeros((0, 2))
         return uv, sets
+
+    def _attracted_sets(self, per) -> np.ndarray:
+        """Each set's attracted part: the whole M_i, or its core (``core_fraction``)."""
+        if self.cfg.core_fraction >= 1.0:
+            return per.pts.in_M
+        if self._attract_M is None:
+            self._attract_M = core_sets(
+                per.pts, per.cfg.c_free_margin_px, per.cfg.n_h, self.cfg.core_fraction
+            )
+        return self._attract_M
+
+    def _look_ahead(self, per, sets: list[int]) -> np.ndarray:
+        """``lookahead``'s share of M_{i*+1}'s points predicted outside C_free, evenly spread
+        (none when that set is attracted already)."""
+        j = self.i_star + 1
+        if self.cfg.lookahead <= 0 or j > per.N - 1 or j in sets or per.G[j + 1] is None:
+            return np.zeros((0, 2))
+        g = np.flatnonzero(per.pts.in_M[j] & ~per.tracked_flag)
+        if not len(g):
+            return np.zeros((0, 2))
+        uv, _, w = homography_jacobians(per.G[j + 1], per.pts.uv(j + 1, g))
+        uv = uv[(w > 0) & ~per.in_C_free(uv)]
+        k = int(round(self.cfg.lookahead * len(uv)))
+        if k == 0:
+            return np.zeros((0, 2))
+        return uv[np.unique(np.linspace(0, len(uv) - 1, k).round().astype(int))]
 
     def done(self, rec: PerceptionRecord, att_uv: np.ndarray) -> bool:
         """Nothing left to do before the final law: the last set has nothing to attract, or
