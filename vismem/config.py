@@ -26,6 +26,11 @@ SECTIONS: dict[str, tuple[str, str, str]] = {
     "features": ("vismem.features", "FeatureConfig", "interest points and descriptors"),
     "matching": ("vismem.matching", "MatchConfig", "robust pairwise matching, the edge rule"),
     "graph": ("vismem.stages.build_graph", "GraphConfig", "which pairs build-graph tests"),
+    "graph_checks": (
+        "vismem.graph_checks",
+        "GraphChecksConfig",
+        "build-graph's checks of the graph against false edges (repeated content)",
+    ),
     "index": ("vismem.retrieval", "IndexConfig", "the k-NN voting retrieval index"),
     "plan": ("vismem.stages.plan_path", "PlanConfig", "linking request images, the path"),
     "task": ("vismem.stages.plan_path", "TaskConfig", "the simulated task's initial/desired views"),

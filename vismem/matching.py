@@ -183,10 +183,14 @@ def match_pair(
     size_b: tuple[int, int],
     cfg: MatchConfig | None = None,
     seed: int = 0,
+    exclude: tuple[np.ndarray, ...] = (),
 ) -> PairMatch:
     """Match b against a and verify with a robust homography ``a_G_b`` (b → a).
 
     ``size_a``/``size_b`` are (width, height). Deterministic given ``seed``.
+    ``exclude``: homographies already rejected for this pair (repeated content); the
+    tentative matches they explain (within 3× the inlier threshold) are left out, so that
+    the fit finds the pair's other relation if it has one.
     """
     cfg = cfg or MatchConfig()
     t0 = time.perf_counter()
@@ -197,6 +201,11 @@ def match_pair(
         return PairMatch(G, inl, tent, ok, reason, time.perf_counter() - t0)
 
     idx = match_descriptors(fa, fb, cfg)
+    for G_out in exclude:
+        err = np.linalg.norm(
+            _transfer(G_out, fb.keypoints_uv[idx[:, 1]])[0] - fa.keypoints_uv[idx[:, 0]], axis=1
+        )
+        idx = idx[~(err < 3.0 * cfg.ransac_threshold_px)]
     tentative = int(idx.shape[0])
     need = max(4, cfg.min_inliers)
     if tentative < need:

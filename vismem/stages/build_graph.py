@@ -38,7 +38,7 @@ from typing import Literal
 import numpy as np
 import yaml
 
-from vismem import __version__
+from vismem import __version__, graph_checks
 from vismem.artefacts import (
     check_writable,
     file_sha256,
@@ -458,7 +458,9 @@ def _features_current(path: Path, base_sha: str, config_yaml: str) -> bool:
 def _graph_config_yaml(config) -> str:
     """The resolved config stored in graph.h5: everything that changes its content (the
     number of jobs and the checkpoint size do not; jobs is recorded under ``timing``)."""
-    plain = yaml.safe_load(config.to_yaml(["features", "matching", "graph", "index"]))
+    plain = yaml.safe_load(
+        config.to_yaml(["features", "matching", "graph", "index", "graph_checks"])
+    )
     for runtime_only in ("jobs", "checkpoint_pairs", "executor", "scheduler"):
         plain["graph"].pop(runtime_only, None)
     return yaml.safe_dump(plain, sort_keys=False, default_flow_style=None)
@@ -565,6 +567,8 @@ def run(
                 with contextlib.suppress(Exception):
                     ckpt.flush()
     results = [ckpt.done[(int(i), int(j))] for i, j in pairs]
+    # the graph as a whole against false edges from repeated content (vismem.graph_checks)
+    results, checks = graph_checks.apply_to_pairs(results, ws.base, ws.features, names, config)
 
     # 3. graph.h5
     with write_artefact(
@@ -575,6 +579,7 @@ def run(
         overwrite=overwrite,
     ) as f:
         _write_graph(f, base, names, results, mode, config, jobs, time.perf_counter() - t0)
+        graph_checks.write_checks(f, checks, config.graph_checks)
     ckpt.remove()
     logger.info("wrote %s", ws.graph)
     return ws.graph
@@ -657,6 +662,8 @@ def summary(path: Path, seconds: float | None = None) -> dict:
             "pairs_tested": int(len(f["pairs"]["i"])),
             "edges": int(len(f["edges"]["i"])),
             "components": int(f.attrs["components"]),
+            "rejected_conflicting": int(f.attrs.get("rejected_conflicting", 0)),
+            "rejected_loops": int(f.attrs.get("rejected_loops", 0)),
             "seconds": round(
                 float(seconds if seconds is not None else f["timing"].attrs["seconds"]), 3
             ),

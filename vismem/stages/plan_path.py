@@ -46,6 +46,30 @@ class PlanConfig:
         "in-plane rotation about the principal point, points and homographies alike",
     )
     seed: int = option(0, doc="seed of the robust estimation (and of simulated request images)")
+    verify_path: bool = option(
+        True, doc="check the path before writing it: composed homographies against direct "
+        "matches between non-consecutive overlapping path images; an inconsistent edge is "
+        "removed and the path planned again",
+    )  # fmt: skip
+    verify_error_px: float = option(
+        8.0, doc="a span of the path is consistent when its composed homography moves the "
+        "direct matches by at most this (median)", unit="px", min=0.1,
+    )  # fmt: skip
+    verify_min_overlap: float = option(
+        0.1, doc="spans whose predicted overlap covers less of the first image are not tested",
+        min=0.0, max=1.0,
+    )  # fmt: skip
+    verify_min_keypoints: int = option(
+        150, doc="two path images that do not match at all are an inconsistent span when "
+        "each has this many interest points where the path says they overlap", min=1,
+    )  # fmt: skip
+    verify_max_removals: int = option(
+        10, doc="edges removed at most before plan-path gives up on a consistent path", min=0
+    )
+    warn_error_px: float = option(
+        10.0, doc="simulated tasks: warn when the ground-truth prediction error of the path "
+        "(median) exceeds this", unit="px", min=0.0,
+    )  # fmt: skip
 
     def rotations(self, where: str = "plan.rotate_images") -> dict[int, float]:
         out = {}
@@ -326,6 +350,41 @@ def _no_path_message(G: nx.Graph, init_links: list, des_links: list) -> str:
     )
 
 
+def _verify(path, names, keypoints, direct_matches, plan: PlanConfig):
+    """(a, b, why) of the path edge to remove, or None when the path is consistent."""
+    from vismem.path_checks import inconsistent_edge
+
+    def correspondences(a: int, b: int):
+        m = direct_matches(names[a], names[b])
+        if m is None:
+            return None
+        return keypoints(names[a])[m[:, 0]], keypoints(names[b])[m[:, 1]]
+
+    verdict = inconsistent_edge(
+        path,
+        correspondences,
+        error_px=plan.verify_error_px,
+        min_overlap=plan.verify_min_overlap,
+        keypoints=lambda k: keypoints(names[k]),
+        min_keypoints=plan.verify_min_keypoints,
+    )
+    if verdict.blamed is None:
+        return None
+    k = verdict.blamed
+    bad = [s for s in verdict.spans if not s.consistent and s.a <= k < s.b]
+    worst = max(bad, key=lambda s: s.error_px)
+    by = (
+        "which do not match at all"
+        if worst.error_px == float("inf")
+        else (f"by {worst.error_px:.1f} px")
+    )
+    why = (
+        f"{len(bad)} span(s) of the path over it disagree with their images' direct matches, "
+        f"worst ψ{worst.a}–ψ{worst.b} {by}"
+    )
+    return names[k], names[k + 1], why
+
+
 def run(
     config: Config,
     workspace: Path,
@@ -407,41 +466,87 @@ def run(
         "initial_neighbours": neighbours["initial"],
         "desired_neighbours": neighbours["desired"],
     }
-    try:
-        names = nx.dijkstra_path(G, "initial", "desired", weight="weight")
-    except nx.NetworkXNoPath:
-        raise TaskFailed(_no_path_message(G, init_links, des_links), summary) from None
-    cost = float(nx.path_weight(G, names, weight="weight"))
-
-    def keypoints(name):
-        return (req_features[name] if name in req_features else base_features[name]).keypoints_uv
-
-    def pair_matches(a: str, b: str) -> np.ndarray:
-        if a in links:
-            return links[a][b]
-        if b in links:
-            return links[b][a][:, ::-1]
-        i, j = graph.names.index(a), graph.names.index(b)
-        e = edge_of[(min(i, j), max(i, j))]
-        return graph.matches(e) if i < j else graph.matches(e)[:, ::-1]
-
     edge_of = {
         (int(i), int(j)): e for e, (i, j) in enumerate(zip(graph.edge_i, graph.edge_j, strict=True))
     }
 
+    def keypoints(name):
+        return (req_features[name] if name in req_features else base_features[name]).keypoints_uv
+
+    def stored_matches(a: str, b: str) -> np.ndarray | None:
+        """Inlier keypoint pairs [in a, in b] already known: a request link or a graph edge."""
+        if a in links:
+            return links[a].get(b)
+        if b in links:
+            m = links[b].get(a)
+            return None if m is None else m[:, ::-1]
+        i, j = graph.names.index(a), graph.names.index(b)
+        e = edge_of.get((min(i, j), max(i, j)))
+        if e is None:
+            return None
+        return graph.matches(e) if i < j else graph.matches(e)[:, ::-1]
+
     reqs = {"initial": req_init, "desired": req_des}
-    images = [reqs[n].image if n in reqs else base.grey(n) for n in names]
-    Ks = [reqs[n].K if n in reqs else base.K[n] for n in names]
-    kps = [keypoints(n) for n in names]
-    matches = [pair_matches(a, b) for a, b in zip(names[:-1], names[1:], strict=True)]
-    path, used = assemble_path(names, images, Ks, kps, matches)
+
+    matched_now: dict[tuple[str, str], np.ndarray | None] = {}
+
+    def direct_matches(a: str, b: str) -> np.ndarray | None:
+        """The two images' own inlier matches: stored, or matched now under the edge rule;
+        none for an edge removed as inconsistent (its matches are what was wrong)."""
+        if {a, b} in [set(r[:2]) for r in removed]:
+            return None
+        m = stored_matches(a, b)
+        if m is not None:
+            return m
+        if (a, b) in matched_now:
+            return matched_now[(a, b)]
+        fa = req_features[a] if a in req_features else base_features[a]
+        fb = req_features[b] if b in req_features else base_features[b]
+        size = {n: reqs[n].image.shape[::-1] if n in reqs else base.size(n) for n in (a, b)}
+        pm = match_pair(fa, fb, size[a], size[b], match_cfg, seed=config.plan.seed)
+        matched_now[(a, b)] = pm.inliers_idx if pm.accepted else None
+        return matched_now[(a, b)]
+
+    removed: list[list] = []
+    while True:
+        try:
+            names = nx.dijkstra_path(G, "initial", "desired", weight="weight")
+        except nx.NetworkXNoPath:
+            message = _no_path_message(G, init_links, des_links)
+            if removed:
+                message += f" ({len(removed)} inconsistent edge(s) were removed first.)"
+            raise TaskFailed(message, {**summary, "edges_removed": removed}) from None
+        images = [reqs[n].image if n in reqs else base.grey(n) for n in names]
+        Ks = [reqs[n].K if n in reqs else base.K[n] for n in names]
+        kps = [keypoints(n) for n in names]
+        matches = [stored_matches(a, b) for a, b in zip(names[:-1], names[1:], strict=True)]
+        path, used = assemble_path(names, images, Ks, kps, matches)
+        if not config.plan.verify_path:
+            break
+        blamed = _verify(path, names, keypoints, direct_matches, config.plan)
+        if blamed is None:
+            break
+        a, b, why = blamed
+        G.remove_edge(a, b)
+        removed.append([a, b, why])
+        logger.warning("plan-path: edge %s – %s removed (%s); planning again", a, b, why)
+        if len(removed) > config.plan.verify_max_removals:
+            raise TaskFailed(
+                f"no consistent image path: {len(removed)} inconsistent edges removed "
+                f"(plan.verify_max_removals = {config.plan.verify_max_removals}) and the path "
+                "still disagrees with its images' direct matches; the graph holds false edges "
+                "(repeated content?).",
+                {**summary, "edges_removed": removed},
+            )
+    cost = float(nx.path_weight(G, names, weight="weight"))
     gt = None
     if simulated and base.ground_truth_w_T_c:
         gt = np.stack([reqs[n].w_T_c if n in reqs else base.ground_truth_w_T_c[n] for n in names])
     if rotations:
         apply_rotations(path, used, rotations, gt)
-    summary.update({"path": names, "cost": cost, "hops": path.N})
+    summary.update({"path": names, "cost": cost, "hops": path.N, "edges_removed": removed})
     attrs = {
+        "edges_removed": removed,
         "task": task,
         "cost": cost,
         "hops": path.N,
@@ -453,11 +558,15 @@ def run(
     if gt is not None:
         err = composition_error_px(path, gt)
         attrs["composition_error_px"] = err
-        logger.info(
-            "evaluation: desired points predicted into the initial image, error median "
-            "%.2f px, p95 %.2f px",
+        bad = err["median"] > config.plan.warn_error_px
+        (logger.warning if bad else logger.info)(
+            "evaluation: desired points predicted into the initial image, error "
+            "median %.2f px, p95 %.2f px%s",
             err["median"],
             err["p95"],
+            f": above plan.warn_error_px = {config.plan.warn_error_px:g} px, the path is wrong"
+            if bad
+            else "",
         )
     with write_artefact(
         out,
@@ -487,5 +596,6 @@ def summary(out: Path) -> dict:
         "hops": int(attrs["hops"]),
         "initial_neighbours": json.loads(attrs["initial_neighbours"]),
         "desired_neighbours": json.loads(attrs["desired_neighbours"]),
+        "edges_removed": json.loads(attrs.get("edges_removed", "[]")),
         "artefact": str(out),
     }

@@ -1,0 +1,349 @@
+"""Repeated content (issue 14): the graph's false-edge checks and plan-path's check of its
+path, scored against ground truth, and the same checks on folders of real photographs.
+
+Run: ``.venv/bin/python benchmarks/bench_repeated.py [--scenes tiles,repeat] [--spacing 0.06]
+[--tasks 6] [--servo-tasks 3] [--out docs/BENCHMARKS-repeated.md]``.
+
+For each scene of :mod:`vismem.sim.repeated` (seeded: the base grid's jitter, the tasks'
+draws) a base is rendered and build-graph run once with both checks off; the checks are
+then applied to its verified pairs in each combination (the same function build-graph
+calls, so the verdicts are build-graph's), and build-graph is run again with both on to
+time them in place. Each accepted edge is true when its homography moves its inliers within
+5 px of the true plane homography; recall counts the pairs sharing more than 5 % of
+photographed area that have a true edge. Tasks are drawn as benchmarks/batch_servo.py draws
+them, over the scene's photos; each is planned on the graph without and with the checks,
+with plan-path's own check off and on, and its true prediction error is the median distance
+between ψN's points carried into ψ0 by the path's homographies and by the truth. The first
+``--servo-tasks`` tasks are servoed (potential, free robot) on the path of each setting.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "benchmarks"))
+PAPER = ROOT / "configs" / "paper.yaml"
+VISMEM = [sys.executable, "-m", "vismem"]
+LINES: list[str] = []
+
+SETTINGS = {  # name: (conflicting, loops)
+    "no checks": (False, False),
+    "conflicting only": (True, False),
+    "loops only": (False, True),
+    "both": (True, True),
+}
+
+
+def out(line: str = "") -> None:
+    print(line, flush=True)
+    LINES.append(line)
+
+
+def scene_config(kind: str, tmp: Path, spacing: float):
+    from vismem.config import load_config
+    from vismem.sim import repeated
+    from vismem.sim.scene import Scene
+
+    cfg = load_config(PAPER)
+    sc = repeated.scene_config(kind, tmp / "photos")
+    x0, y0, x1, y1 = Scene.from_config(sc).bounds_m
+    base = dataclasses.replace(
+        cfg.base, x_range_m=(x0 + 0.06, x1 - 0.06), y_range_m=(y0 + 0.05, y1 - 0.05),
+        spacing_m=spacing,
+    )  # fmt: skip
+    return cfg.replace("scene", sc).replace("base", base)
+
+
+def _checks(conflicting: bool, loops: bool):
+    from vismem.graph_checks import GraphChecksConfig
+
+    return GraphChecksConfig(conflicting=conflicting, loops=loops)
+
+
+def score_edges(base, names, feats, photos, G, inliers, accepted, pairs_ij):
+    """(true edges, false edges, recall over pairs sharing > 5 % photographed area)."""
+    from vismem.sim.repeated import edge_truth, shared_photo_fraction
+
+    true_set, n_false = set(), 0
+    for k, (i, j) in enumerate(pairs_ij):
+        if not accepted[k]:
+            continue
+        a, b = names[i], names[j]
+        ok, _ = edge_truth(
+            G[k], base.K[a], base.ground_truth_w_T_c[a], base.K[b], base.ground_truth_w_T_c[b],
+            feats[b].keypoints_uv[np.asarray(inliers[k])[:, 1]],
+        )  # fmt: skip
+        if ok:
+            true_set.add((i, j))
+        else:
+            n_false += 1
+    n = len(names)
+    need = [
+        (i, j) for i in range(n) for j in range(i + 1, n)
+        if shared_photo_fraction(base, photos, names[i], names[j]) > 0.05
+    ]  # fmt: skip
+    recall = sum(p in true_set for p in need) / max(len(need), 1)
+    return len(true_set), n_false, recall, len(need)
+
+
+def graph_table(ws: Path, cfg) -> dict:
+    """Precision/recall of the accepted edges under each setting; returns the verdicts."""
+    from vismem.base import read_base
+    from vismem.config import config_from_yaml
+    from vismem.features import read_features
+    from vismem.graph_checks import apply_to_pairs
+    from vismem.sim.scene import Scene
+    from vismem.stages.build_graph import read_graph
+
+    base = read_base(ws / "base.h5")
+    g = read_graph(ws / "graph.h5")
+    names, feats, _ = read_features(ws / "features.h5")
+    photos = Scene.from_config(config_from_yaml(base.scene_yaml).scene).photo_polygons()
+    results = [
+        (int(g.edge_i[e]), int(g.edge_j[e]), g.i_G_j[e], g.matches(e), 0, True, "accepted", 0.0)
+        for e in range(len(g.edge_i))
+    ]
+    ij = [(r[0], r[1]) for r in results]
+    out("| setting | edges | true | false | precision | recall (> 5 % shared) | rejected "
+        "conflicting / loops | refitted | seconds |")  # fmt: skip
+    out("|---|---|---|---|---|---|---|---|---|")
+    verdicts = {}
+    for name, (c, lp) in SETTINGS.items():
+        t = time.perf_counter()
+        new, res = apply_to_pairs(
+            results, base, names, feats, cfg.replace("graph_checks", _checks(c, lp))
+        )
+        secs = time.perf_counter() - t
+        n_true, n_false, recall, n_need = score_edges(
+            base, names, feats, photos, res.G, res.inliers, res.accepted, ij
+        )
+        prec = n_true / max(n_true + n_false, 1)
+        out(
+            f"| {name} | {int(res.accepted.sum())} | {n_true} | {n_false} | {prec:.3f} | "
+            f"{recall:.3f} of {n_need} | {res.rejected_conflicting} / {res.rejected_loops} | "
+            f"{int((res.refits > 0).sum())} | {secs:.1f} |"
+        )
+        verdicts[name] = (prec, recall)
+    out()
+    return verdicts
+
+
+def draw_tasks(cfg, n: int, first_seed: int = 0) -> list:
+    from batch_servo import DrawRules, draw_task
+
+    from vismem.sim.scene import Scene
+
+    scene = Scene.from_config(cfg.scene)
+    x0, y0, x1, y1 = scene.bounds_m
+    rules = DrawRules(
+        x_range_m=(x0 + 0.05, x1 - 0.05), y_range_m=(y0 + 0.04, y1 - 0.04), max_draws=4000
+    )
+    tasks, seed = [], first_seed
+    while len(tasks) < n and seed < first_seed + 5 * n:
+        t = draw_task(seed, scene.photo_polygons(), cfg.camera.K, cfg.camera.size, rules)
+        if t is not None:
+            tasks.append(t)
+        seed += 1
+    return tasks
+
+
+def plan_tasks(ws_by_setting: dict[str, Path], cfg, tasks, servo_n: int) -> None:
+    from vismem.errors import TaskFailed
+    from vismem.path_io import read_path
+    from vismem.run_io import read_run
+    from vismem.stages import plan_path, servo_sim
+
+    rows = []
+    for t in tasks:
+        row = {"task": t.name}
+        for graph_name, ws in ws_by_setting.items():
+            for verify in (False, True):
+                key = f"{graph_name}, path check {'on' if verify else 'off'}"
+                plan = dataclasses.replace(cfg.plan, verify_path=verify)
+                tname = f"{t.name}_{'v' if verify else 'n'}"
+                tcfg = cfg.replace("plan", plan).replace(
+                    "task", dataclasses.replace(cfg.task, name=tname, initial=t.initial,
+                                                desired=t.desired),
+                )  # fmt: skip
+                try:
+                    p = plan_path.run(tcfg, ws, task=tname, overwrite=True)
+                except TaskFailed as e:
+                    row[key] = {"error": float("nan"), "removed": 0, "why": str(e)[:60]}
+                    continue
+                _, _, attrs = read_path(p)
+                entry = {
+                    "error": attrs["composition_error_px"]["median"],
+                    "removed": len(attrs.get("edges_removed", [])),
+                }
+                no_checks = graph_name == "graph unchecked" and not verify
+                every_check = graph_name == "graph checked" and verify
+                if len(rows) < servo_n and (no_checks or every_check):
+                    rec = read_run(
+                        servo_sim.run(tcfg, ws, task=tname, method="potential", overwrite=True)[0]
+                    )
+                    entry["servo"] = bool(rec.summary["converged"])
+                    entry["servo_mm"] = float(rec.summary["final_error_mm"])
+                row[key] = entry
+        rows.append(row)
+    keys = [k for k in rows[0] if k != "task"] if rows else []
+    out("True prediction error of each planned path (median px; `–` no path), edges plan-path "
+        "removed in brackets, servo outcome (potential, free robot) where run:")  # fmt: skip
+    out()
+    out("| task | " + " | ".join(keys) + " |")
+    out("|---|" + "---|" * len(keys))
+    for r in rows:
+        cells = []
+        for k in keys:
+            e = r[k]
+            c = "–" if not np.isfinite(e["error"]) else f"{e['error']:.1f}"
+            if e.get("removed"):
+                c += f" [{e['removed']}]"
+            if "servo" in e:
+                c += f", servo {'ok' if e['servo'] else 'FAIL'} ({e['servo_mm']:.1f} mm)"
+            cells.append(c)
+        out(f"| {r['task']} | " + " | ".join(cells) + " |")
+    out()
+    for k in keys:
+        errs = np.array([r[k]["error"] for r in rows], float)
+        ok = errs[np.isfinite(errs)]
+        worst = f"{ok.max():.1f}" if len(ok) else "–"
+        out(f"- {k}: {len(ok)}/{len(rows)} tasks planned, {int((ok <= 5).sum())} within 5 px "
+            f"median, worst {worst} px")  # fmt: skip
+    out()
+
+
+def bench_scene(kind: str, tmp: Path, spacing: float, n_tasks: int, servo_n: int) -> dict:
+    from vismem.stages import build_graph, capture_base, index
+
+    cfg = scene_config(kind, tmp, spacing)
+    ws_off = tmp / f"{kind}_off"
+    capture_base.run_simulated(cfg, ws_off)
+    cfg_off = cfg.replace("graph_checks", _checks(False, False))
+    t = time.perf_counter()
+    build_graph.run(cfg_off, ws_off)
+    t_off = time.perf_counter() - t
+    index.run(cfg_off, ws_off)
+    ws_on = tmp / f"{kind}_on"
+    ws_on.mkdir()
+    for f in ("base.h5", "features.h5", "index.h5"):
+        os.link(ws_off / f, ws_on / f)
+    t = time.perf_counter()
+    build_graph.run(cfg, ws_on)
+    t_on = time.perf_counter() - t
+    from vismem.stages.build_graph import summary
+
+    s_on, s_off = summary(ws_on / "graph.h5"), summary(ws_off / "graph.h5")
+    out(f"## Scene `{kind}` ({s_on['images']} base views, grid spacing {spacing} m)")
+    out()
+    out(f"build-graph, checks off: {s_off['edges']} edges in {t_off:.1f} s; both on: "
+        f"{s_on['edges']} edges ({s_on['rejected_conflicting']} rejected as conflicting, "
+        f"{s_on['rejected_loops']} by loops) in {t_on:.1f} s (features reused; load "
+        f"{os.getloadavg()[0]:.1f}).")  # fmt: skip
+    out()
+    verdicts = graph_table(ws_off, cfg)
+    tasks = draw_tasks(cfg, n_tasks)
+    plan_tasks({"graph unchecked": ws_off, "graph checked": ws_on}, cfg, tasks, servo_n)
+    return verdicts
+
+
+def bench_real_folders(tmp: Path) -> None:
+    """build-graph on folders of real photographs, checks on and off: no edge may go."""
+    import cv2
+    from bench_graph_index import photo_folder
+
+    from vismem.sim.photos import load_photo
+
+    folders = {"10 views of four photos (bench_graph_index)": photo_folder(tmp)}
+    # the tests' folder: overlapping crops of one photo in mixed formats
+    d = tmp / "crops"
+    d.mkdir()
+    photo = cv2.resize(load_photo("astronaut"), (900, 700))
+    for k, (x0, y0, x1, y1) in enumerate(
+        [(0, 0, 400, 300), (150, 60, 560, 380), (320, 150, 720, 470), (470, 300, 880, 690)]
+    ):
+        cv2.imwrite(str(d / f"a{k}.png"), photo[y0:y1, x0:x1])
+    folders["4 crops of one photo (tests' photo_folder)"] = d
+    # the same 10 views with what separates real exposures: gain, offset, vignetting, blur,
+    # noise and JPEG, different for each view
+    d2 = tmp / "photos10_exposure"
+    d2.mkdir()
+    rng = np.random.default_rng(7)
+    for p in sorted(folders["10 views of four photos (bench_graph_index)"].iterdir()):
+        im = cv2.imread(str(p), cv2.IMREAD_GRAYSCALE).astype(np.float32)
+        h, w = im.shape
+        yy, xx = np.mgrid[0:h, 0:w]
+        vignette = 1 - 0.35 * (((xx - w / 2) / w) ** 2 + ((yy - h / 2) / h) ** 2) * 2
+        im = im * rng.uniform(0.7, 1.3) * vignette + rng.uniform(-25, 25)
+        im = cv2.GaussianBlur(im, (0, 0), rng.uniform(0.3, 1.2))
+        im = np.clip(im + rng.normal(0, 3, im.shape), 0, 255).astype(np.uint8)
+        cv2.imwrite(str(d2 / (p.stem + ".jpg")), im, [cv2.IMWRITE_JPEG_QUALITY, 80])
+    folders["the 10 views with gain, offset, vignetting, blur, noise, JPEG 80"] = d2
+    out("## Real-photo folders")
+    out()
+    out("| folder | edges, checks off | edges, checks on | rejected conflicting / loops | "
+        "agreement outside the inliers' hull (min over edges) |")  # fmt: skip
+    out("|---|---|---|---|---|")
+    import h5py
+
+    for label, folder in folders.items():
+        res = {}
+        for on in (False, True):
+            ws = tmp / f"ws_{folder.name}_{on}"
+            cfg_file = tmp / f"checks_{on}.yaml"
+            cfg_file.write_text(
+                f"graph_checks: {{conflicting: {str(on).lower()}, loops: {str(on).lower()}}}\n"
+            )
+            r = subprocess.run(
+                VISMEM + ["build-graph", "-w", str(ws), "--images", str(folder), "--config",
+                          str(cfg_file), "--json", "-q"],
+                capture_output=True, text=True, check=True,
+            )  # fmt: skip
+            res[on] = json.loads(r.stdout)
+            if on:
+                with h5py.File(ws / "graph.h5") as f:
+                    a = f["pairs"]["conflict_agree_outside"][()]
+                    worst = np.nanmin(a) if np.isfinite(a).any() else float("nan")
+        out(
+            f"| {label} | {res[False]['edges']} | {res[True]['edges']} | "
+            f"{res[True]['rejected_conflicting']} / {res[True]['rejected_loops']} | {worst:.2f} |"
+        )
+    out()
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--scenes", default="tiles,repeat")
+    ap.add_argument("--spacing", type=float, default=0.06)
+    ap.add_argument("--tasks", type=int, default=6)
+    ap.add_argument("--servo-tasks", type=int, default=2)
+    ap.add_argument("--skip-real", action="store_true")
+    ap.add_argument("--out", type=Path, default=ROOT / "docs" / "BENCHMARKS-repeated.md")
+    a = ap.parse_args()
+    out("# Repeated content: false edges, checked graphs and paths")
+    out()
+    cmd = " ".join(["benchmarks/bench_repeated.py"] + sys.argv[1:])
+    load = os.getloadavg()[0]
+    out(f"`{cmd}`, load at start {load:.1f} on {os.cpu_count()} cores (timings under it).")
+    out()
+    with tempfile.TemporaryDirectory() as d:
+        tmp = Path(d)
+        for kind in a.scenes.split(","):
+            bench_scene(kind, tmp, a.spacing, a.tasks, a.servo_tasks)
+        if not a.skip_real:
+            bench_real_folders(tmp)
+    a.out.write_text("\n".join(LINES) + "\n")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,240 @@
+"""The graph's checks against false edges (issue 14): conflicting observations on rendered
+views of a photo laid twice, loop consistency on exact homographies, and plan-path's check
+of its path."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from vismem.geometry import apply_homography
+from vismem.graph_checks import (
+    REASON_CONFLICTING,
+    REASON_LOOPS,
+    GraphChecksConfig,
+    check_edges,
+    overlap_agreement,
+)
+from vismem.path import ImagePath, PathImage, PathPair
+from vismem.path_checks import inconsistent_edge
+from vismem.sim.camera import CameraConfig, look_down_pose, plane_homography
+from vismem.sim.render import Renderer
+from vismem.sim.scene import PhotoPlacement, Scene, SceneConfig
+
+CAM = CameraConfig()
+K = CAM.K
+SIZE = CAM.size
+
+
+def _grid_views(nx: int = 4, ny: int = 3, step: float = 0.08):
+    return [
+        look_down_pose((-0.12 + step * c, -0.08 + step * r, 0.3), yaw_deg=3.0 * (r - c))
+        for r in range(ny)
+        for c in range(nx)
+    ]
+
+
+def _points(rng, n=60):
+    return np.column_stack([rng.uniform(40, 600, n), rng.uniform(40, 440, n)])
+
+
+def _exact_pairs(views, rng, false: dict | None = None):
+    """Every overlapping pair of views with its exact homography and exact inliers; pairs in
+    ``false`` get a wrong homography (a shift of the plane) and inliers that follow it."""
+    false = false or {}
+    kps, pairs = [], []
+    for _ in views:
+        kps.append(np.zeros((0, 2)))
+    rows = []
+    for i in range(len(views)):
+        for j in range(i + 1, len(views)):
+            G = plane_homography(K, views[i], K, views[j])
+            if (i, j) in false:
+                G = np.array([[1, 0, false[(i, j)][0]], [0, 1, false[(i, j)][1]], [0, 0, 1.0]]) @ G
+            uv_j = _points(rng)
+            uv_i = apply_homography(G, uv_j)
+            inside = (uv_i[:, 0] > 0) & (uv_i[:, 0] < 639) & (uv_i[:, 1] > 0) & (uv_i[:, 1] < 479)
+            if inside.sum() < 20:
+                continue
+            rows.append((i, j, G, uv_i[inside], uv_j[inside]))
+    # keypoints per image: the concatenation of every pair's points in that image
+    kp = [[] for _ in views]
+    for i, j, G, uv_i, uv_j in rows:
+        ai = sum(len(x) for x in kp[i])
+        aj = sum(len(x) for x in kp[j])
+        kp[i].append(uv_i)
+        kp[j].append(uv_j)
+        idx = np.column_stack([np.arange(len(uv_i)) + ai, np.arange(len(uv_j)) + aj])
+        pairs.append((i, j, G, idx, True, "accepted"))
+    kps = [np.concatenate(x) if x else np.zeros((0, 2)) for x in kp]
+    return pairs, kps
+
+
+def _loops_only(**kw):
+    return GraphChecksConfig(conflicting=False, **kw)
+
+
+def test_consistent_cycles_keep_every_edge(rng):
+    views = _grid_views()
+    pairs, kps = _exact_pairs(views, rng)
+    res = check_edges(pairs, None, lambda k: kps[k], [SIZE] * len(views), _loops_only())
+    assert len(pairs) > 20 and res.accepted.all()
+    assert (res.loops_tested > 0).all() and (res.loops_contradicting == 0).all()
+
+
+def test_cycle_with_one_false_edge_rejects_it_alone(rng):
+    views = _grid_views()
+    true_pairs, _ = _exact_pairs(views, np.random.default_rng(1))
+    # a pair that really overlaps, given a relation 150 px off (a repeated photo's)
+    target = next((i, j) for i, j, *_ in true_pairs if j == i + 1)
+    pairs, kps = _exact_pairs(views, rng, false={target: (150.0, -40.0)})
+    res = check_edges(pairs, None, lambda k: kps[k], [SIZE] * len(views), _loops_only())
+    rows = {(p[0], p[1]): r for r, p in enumerate(pairs)}
+    r = rows[target]
+    assert not res.accepted[r] and res.reason[r] == REASON_LOOPS
+    assert res.loops_contradicting[r] >= 2
+    # every true edge stays, although the false edge made some of their cycles inconsistent
+    assert res.accepted.sum() == len(pairs) - 1
+
+
+def test_loops_never_reject_on_suspect_edges_alone(rng):
+    """Two false edges that only meet each other: no cycle of confirmed edges contradicts a
+    true edge, so none is rejected; each false edge is contradicted by confirmed ones."""
+    views = _grid_views()
+    true_pairs, _ = _exact_pairs(views, np.random.default_rng(1))
+    adj = [(i, j) for i, j, *_ in true_pairs if j == i + 1][:2]
+    pairs, kps = _exact_pairs(views, rng, false={adj[0]: (120.0, 0.0), adj[1]: (0.0, 90.0)})
+    res = check_edges(pairs, None, lambda k: kps[k], [SIZE] * len(views), _loops_only())
+    rows = {(p[0], p[1]): r for r, p in enumerate(pairs)}
+    assert {res.reason[rows[p]] for p in adj} == {REASON_LOOPS}
+    assert res.accepted.sum() == len(pairs) - 2
+
+
+# --- conflicting observations ---------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def twice_laid():
+    """The coffee photo laid twice, 0.2 m apart, with different photos around each copy."""
+    P = PhotoPlacement
+    scene = Scene.from_config(
+        SceneConfig(
+            photos=(
+                P("coffee", (-0.1, 0.0), 0.12),
+                P("coffee", (0.1, 0.0), 0.12),
+                P("camera", (-0.1, -0.12), 0.12),
+                P("chelsea", (0.1, -0.12), 0.12),
+                P("astronaut", (-0.1, 0.12), 0.12),
+                P("rocket", (0.1, 0.12), 0.12),
+            )
+        )
+    )
+    return Renderer(scene, CAM)
+
+
+def _view(x, y, yaw=0.0):
+    return look_down_pose((x, y, 0.3), yaw_deg=yaw)
+
+
+def _shift(dx_m: float, w_T_c):
+    """The homography of a view of one copy carried onto the other (a false relation)."""
+    w_T_moved = w_T_c.copy()
+    w_T_moved[0, 3] += dx_m
+    return w_T_moved
+
+
+def test_conflicting_observations_reject_the_repeated_photos_relation(twice_laid):
+    cfg = GraphChecksConfig()
+    a, b = _view(-0.1, 0.0, 4.0), _view(0.13, 0.01, -6.0)
+    ia = twice_laid.render(a, rng=np.random.default_rng(0))
+    ib = twice_laid.render(b, rng=np.random.default_rng(1))
+    # b sees the right copy as a would see the left one from 0.2 m further left: the relation
+    # a pairwise matcher finds between the copies
+    G_false = plane_homography(K, a, K, _shift(-0.2, b))
+    uv_b = np.column_stack(np.meshgrid(np.linspace(150, 350, 8), np.linspace(160, 320, 8))).reshape(
+        -1, 2
+    )
+    inl_a = apply_homography(G_false, uv_b)
+    ag = overlap_agreement(ia, ib, G_false, inl_a, cfg)
+    assert ag.inside > 0.8 and ag.n_outside >= cfg.conflict_min_windows
+    assert ag.conflicting(cfg)
+    # a true relation of two views of one place, with gain, offset and noise on one of them
+    c = _view(-0.06, 0.02, -5.0)
+    ic = twice_laid.render(c, rng=np.random.default_rng(2)).astype(float) * 0.8 + 25
+    ic = np.clip(ic + np.random.default_rng(3).normal(0, 2, ic.shape), 0, 255).astype(np.uint8)
+    G_true = plane_homography(K, a, K, c)
+    inl_a = apply_homography(G_true, uv_b)
+    ag = overlap_agreement(ia, ic, G_true, inl_a, cfg)
+    assert ag.n_outside >= cfg.conflict_min_windows and not ag.conflicting(cfg)
+    assert ag.outside > 0.9
+
+
+def test_check_edges_refits_a_pair_whose_first_relation_conflicts(twice_laid):
+    """Two views of the gap between the copies: the matcher's first relation joins the two
+    copies (conflicting); the refit on the other matches is the true one and is kept."""
+    cfg = GraphChecksConfig(loops=False)
+    a, c = _view(-0.1, 0.0), _view(0.1, 0.0)
+    imgs = [twice_laid.render(v, rng=np.random.default_rng(k)) for k, v in enumerate((a, c))]
+    G_false = plane_homography(K, a, K, _shift(-0.2, c))
+    G_true = plane_homography(K, a, K, c)
+    uv1 = np.column_stack(np.meshgrid(np.linspace(220, 420, 6), np.linspace(180, 300, 6))).reshape(
+        -1, 2
+    )
+    uv2 = np.column_stack(np.meshgrid(np.linspace(10, 110, 5), np.linspace(60, 420, 6))).reshape(
+        -1, 2
+    )
+    kps = [np.r_[apply_homography(G_false, uv1), apply_homography(G_true, uv2)], np.r_[uv1, uv2]]
+    n1 = len(uv1)
+    idx1 = np.column_stack([np.arange(n1), np.arange(n1)])
+    idx2 = idx1[: len(uv2)] + n1
+    calls = []
+
+    def rematch(r, rejected):
+        calls.append(len(rejected))
+        return G_true, idx2
+
+    res = check_edges(
+        [(0, 1, G_false, idx1, True, "accepted")], lambda k: imgs[k], lambda k: kps[k],
+        [SIZE, SIZE], cfg, rematch,
+    )  # fmt: skip
+    assert calls == [1] and res.accepted[0] and res.refits[0] == 1
+    assert np.allclose(res.G[0], G_true) and res.agree_outside[0] > 0.9
+    res = check_edges(
+        [(0, 1, G_false, idx1, True, "accepted")], lambda k: imgs[k], lambda k: kps[k],
+        [SIZE, SIZE], cfg,
+    )  # fmt: skip
+    assert not res.accepted[0] and res.reason[0] == REASON_CONFLICTING
+
+
+# --- plan-path's check of its path ---------------------------------------------------------------
+
+
+def _exact_path(views, wrong: int | None = None):
+    images, pairs = [], []
+    for _ in views:
+        images.append(
+            PathImage(
+                "v", np.zeros((480, 640), np.uint8), K.copy(), np.zeros((0, 2)), np.zeros(0, int)
+            )
+        )
+    for k in range(len(views) - 1):
+        G = plane_homography(K, views[k], K, views[k + 1])
+        if k == wrong:
+            G = np.array([[1, 0, 120.0], [0, 1, 30.0], [0, 0, 1]]) @ G
+        H = np.linalg.inv(K) @ G @ K
+        pairs.append(PathPair(np.arange(20), np.arange(20), G, H / H[2, 2]))
+    return ImagePath(images, pairs)
+
+
+def test_path_check_blames_the_false_edge_and_passes_a_consistent_path(rng):
+    views = [look_down_pose((-0.1 + 0.04 * k, 0.01 * k, 0.3), yaw_deg=2.0 * k) for k in range(6)]
+
+    def corr(a, b):
+        uv_b = _points(rng, 40)
+        return apply_homography(plane_homography(K, views[a], K, views[b]), uv_b), uv_b
+
+    ok = inconsistent_edge(_exact_path(views), corr, error_px=8.0, min_overlap=0.1)
+    assert ok.blamed is None and len(ok.spans) >= 6 and all(s.consistent for s in ok.spans)
+    bad = inconsistent_edge(_exact_path(views, wrong=2), corr, error_px=8.0, min_overlap=0.1)
+    assert bad.blamed == 2
+    assert any(not s.consistent for s in bad.spans)

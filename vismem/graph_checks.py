@@ -1,0 +1,500 @@
+"""Checks of the image graph as a whole against false edges from repeated content (issue 14).
+
+Each pairwise verification (:mod:`vismem.matching`) is right to accept what it sees: two
+views of one photo laid twice on the plane match as well as two views of one place. Two
+cues, applied by build-graph after every pair is verified, tell them apart:
+
+1. **Conflicting observations** (:func:`overlap_agreement`). Image j is warped into image
+   i through the edge's homography and the *whole* overlap compared, not only the inliers:
+   the repeated photo agrees, what lies around it in each view does not. The comparison is
+   window by window on a blurred pair, by zero-mean normalised cross-correlation (ZNCC),
+   which ignores gain and offset; the blur absorbs a misregistration of a pixel or two.
+   Only windows textured in at least one view count. The inlier region (the convex hull of
+   the inliers in image i) gives the reference: an edge is rejected when the fraction of
+   windows that disagree outside it exceeds the fraction inside it by ``conflict_margin``.
+   The pair is then fitted again on the matches the rejected homography does not explain:
+   two views of one place that also see a repeated photo have their true relation too.
+2. **Loop consistency** (:func:`loop_consistency`), for what the first cannot see (bare
+   surroundings): cycles of three or four accepted edges, whose composed homography is
+   checked on each edge's own inliers. An edge is rejected only with strong evidence:
+   at least ``loop_min_cycles`` inconsistent cycles, each of whose other edges is itself
+   confirmed by a consistent cycle that does not pass through the edge, outnumbering its
+   consistent cycles ``loop_ratio`` to one; the worst such edge first, then the evidence
+   recounted without it.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from vismem.geometry import apply_homography
+from vismem.options import option
+from vismem.progress import progress
+
+REASON_CONFLICTING = "conflicting observations"
+REASON_LOOPS = "inconsistent loops"
+
+
+@dataclass(frozen=True)
+class GraphChecksConfig:
+    """build-graph's checks of accepted edges against repeated content (false edges)."""
+
+    conflicting: bool = option(
+        True, doc="reject edges whose whole overlap disagrees beyond what their inliers show"
+    )
+    conflict_blur_sigma_px: float = option(
+        2.0, doc="Gaussian blur of both images before comparing (absorbs misregistration)",
+        unit="px", min=0.0,
+    )  # fmt: skip
+    conflict_window_px: int = option(
+        16, doc="side of the compared windows (also their spacing)", unit="px", min=4
+    )
+    conflict_texture_grey: float = option(
+        4.0, doc="a window counts when its grey-level spread (after blur) reaches this in "
+        "either image", unit="grey level", min=0.0,
+    )  # fmt: skip
+    conflict_ncc_min: float = option(
+        0.6, doc="a window agrees when the two images' ZNCC reaches this", min=-1.0, max=1.0
+    )
+    conflict_min_windows: int = option(
+        12, doc="textured windows needed outside (and inside) the inlier region for a verdict",
+        min=1,
+    )  # fmt: skip
+    conflict_margin: float = option(
+        0.2, doc="reject when the fraction of disagreeing windows outside the inlier region "
+        "exceeds the fraction inside it by more than this", min=0.0, max=1.0,
+    )  # fmt: skip
+    conflict_retries: int = option(
+        2, doc="after a rejection, fits of the pair's other matches tried (its true relation "
+        "may hide behind the repeated one)", min=0,
+    )  # fmt: skip
+    loops: bool = option(True, doc="reject edges contradicted by loops of confirmed edges")
+    loop_max_length: int = option(4, doc="longest cycle tested (3: triangles only)", min=3, max=4)
+    loop_error_px: float = option(
+        8.0, doc="a cycle is consistent when its composed homography moves the edge's inliers "
+        "by at most this (median)", unit="px", min=0.1,
+    )  # fmt: skip
+    loop_min_points: int = option(
+        6, doc="inliers of the edge seen by every image of a cycle, needed to test it", min=4
+    )
+    loop_min_cycles: int = option(
+        2, doc="inconsistent cycles of confirmed edges needed to reject an edge", min=1
+    )
+    loop_ratio: float = option(
+        2.0, doc="... and they must outnumber the edge's consistent cycles by this factor",
+        min=1.0,
+    )  # fmt: skip
+    loop_max_cycles: int = option(64, doc="cycles tested per edge (the lightest first)", min=1)
+
+    def rule_text(self) -> str:
+        parts = []
+        if self.conflicting:
+            parts.append(
+                f"conflicting observations: image j warped into i by the edge's homography, "
+                f"{self.conflict_window_px}-px windows of the blurred pair "
+                f"(sigma {self.conflict_blur_sigma_px:g} px) textured in either image "
+                f"(spread >= {self.conflict_texture_grey:g}) agree when ZNCC >= "
+                f"{self.conflict_ncc_min:g}; rejected when, with >= {self.conflict_min_windows} "
+                f"windows each side, the fraction of disagreeing windows outside the inliers' "
+                f"hull exceeds the fraction inside it by more than {self.conflict_margin:g}; "
+                f"then up to {self.conflict_retries} fits of the matches the rejected "
+                "homographies do not explain"
+            )
+        if self.loops:
+            parts.append(
+                f"loop consistency: cycles of 3 to {self.loop_max_length} edges, consistent "
+                f"when the composed homography moves the edge's inliers by <= "
+                f"{self.loop_error_px:g} px (median); rejected with >= {self.loop_min_cycles} "
+                f"inconsistent cycles whose other edges are each confirmed by a consistent "
+                f"cycle avoiding the edge, >= {self.loop_ratio:g} x its consistent cycles "
+                "(worst edge first, then recounted)"
+            )
+        return "; ".join(parts) if parts else "none"
+
+
+# --- 1. conflicting observations ---------------------------------------------------------------
+
+
+@dataclass
+class Agreement:
+    """Window agreement of one pair: inside and outside the inlier region."""
+
+    inside: float
+    outside: float
+    n_inside: int
+    n_outside: int
+
+    def conflicting(self, cfg: GraphChecksConfig) -> bool:
+        enough = min(self.n_inside, self.n_outside) >= cfg.conflict_min_windows
+        return bool(enough and (1 - self.outside) - (1 - self.inside) > cfg.conflict_margin)
+
+
+def _local_stats(a: np.ndarray, b: np.ndarray, w: int):
+    """Windowed means, spreads and ZNCC of two float32 images (box windows of side w)."""
+    box = (w, w)
+
+    def mean(x):
+        return cv2.boxFilter(x, cv2.CV_32F, box, borderType=cv2.BORDER_REFLECT)
+
+    ma, mb = mean(a), mean(b)
+    va = np.maximum(mean(a * a) - ma * ma, 0.0)
+    vb = np.maximum(mean(b * b) - mb * mb, 0.0)
+    cov = mean(a * b) - ma * mb
+    sa, sb = np.sqrt(va), np.sqrt(vb)
+    return sa, sb, cov / np.maximum(sa * sb, 1e-6)
+
+
+def overlap_agreement(
+    image_i: np.ndarray,
+    image_j: np.ndarray,
+    i_G_j: np.ndarray,
+    inliers_uv_i: np.ndarray,
+    cfg: GraphChecksConfig,
+) -> Agreement:
+    """Compare image i with image j warped into it by ``i_G_j``, window by window, inside and
+    outside the convex hull of the inliers (their pixels in image i)."""
+    h, w = image_i.shape[:2]
+    win = int(cfg.conflict_window_px)
+    G = np.asarray(i_G_j, np.float64)
+    a = image_i.astype(np.float32)
+    b = cv2.warpPerspective(image_j.astype(np.float32), G, (w, h), flags=cv2.INTER_LINEAR)
+    valid = cv2.warpPerspective(
+        np.full(image_j.shape[:2], 255, np.uint8), G, (w, h), flags=cv2.INTER_NEAREST
+    )
+    if cfg.conflict_blur_sigma_px > 0:
+        a = cv2.GaussianBlur(a, (0, 0), cfg.conflict_blur_sigma_px)
+        b = cv2.GaussianBlur(b, (0, 0), cfg.conflict_blur_sigma_px)
+    sa, sb, ncc = _local_stats(a, b, win)
+    # a window counts only when it lies wholly inside both frames, clear of the blur's reach
+    reach = win // 2 + int(np.ceil(3 * cfg.conflict_blur_sigma_px)) + 1
+    valid = cv2.erode(valid, np.ones((2 * reach + 1, 2 * reach + 1), np.uint8), borderValue=0)
+    hull = np.zeros((h, w), np.uint8)
+    pts = np.asarray(inliers_uv_i, np.float64).reshape(-1, 2)
+    if len(pts) >= 3:
+        cv2.fillConvexPoly(
+            hull, np.round(cv2.convexHull(pts.astype(np.float32))).astype(np.int32), 1
+        )
+    cu = np.arange(win // 2, w - win // 2, win)
+    cv_ = np.arange(win // 2, h - win // 2, win)
+    V, U = np.meshgrid(cv_, cu, indexing="ij")
+    V, U = V.ravel(), U.ravel()
+    keep = (valid[V, U] > 0) & (np.maximum(sa[V, U], sb[V, U]) >= cfg.conflict_texture_grey)
+    V, U = V[keep], U[keep]
+    agree = ncc[V, U] >= cfg.conflict_ncc_min
+    inside = hull[V, U] > 0
+    n_in, n_out = int(inside.sum()), int((~inside).sum())
+    return Agreement(
+        inside=float(agree[inside].mean()) if n_in else float("nan"),
+        outside=float(agree[~inside].mean()) if n_out else float("nan"),
+        n_inside=n_in,
+        n_outside=n_out,
+    )
+
+
+# --- 2. loop consistency -----------------------------------------------------------------------
+
+
+@dataclass
+class _Edge:
+    i: int
+    j: int
+    #: i_G_j: points of j into i
+    G: np.ndarray
+    uv_i: np.ndarray
+    uv_j: np.ndarray
+    weight: float
+
+
+def _G(edges: list[_Edge], where: dict, a: int, b: int) -> np.ndarray:
+    """a_G_b from the edge joining a and b, whichever way it is stored."""
+    e = edges[where[(min(a, b), max(a, b))]]
+    return e.G if (e.i, e.j) == (a, b) else np.linalg.inv(e.G)
+
+
+def _inside(uv: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    w, h = size
+    return (uv[:, 0] >= 0) & (uv[:, 0] <= w - 1) & (uv[:, 1] >= 0) & (uv[:, 1] <= h - 1)
+
+
+def _cycles(adj: dict[int, set], i: int, j: int, max_len: int) -> list[list[int]]:
+    """Paths i → … → j of 2 or 3 edges avoiding the direct edge: with it, the cycles."""
+    out = [[i, k, j] for k in sorted(adj[i] & adj[j])]
+    if max_len >= 4:
+        for k in sorted(adj[i] - {j}):
+            for l in sorted(adj[j] - {i, k}):
+                if l in adj[k]:
+                    out.append([i, k, l, j])
+    return out
+
+
+@dataclass
+class LoopEvidence:
+    """Per edge: cycles tested, consistent, inconsistent with confirmed other edges; and the
+    edges rejected, in the order they were."""
+
+    tested: np.ndarray
+    consistent: np.ndarray
+    contradicting: np.ndarray
+    rejected: list[int]
+
+
+def loop_consistency(
+    edges: list[_Edge], sizes: list[tuple[int, int]], cfg: GraphChecksConfig
+) -> LoopEvidence:
+    """Test every edge's cycles and reject, one at a time, the edges strongly contradicted."""
+    E = len(edges)
+    where = {(min(e.i, e.j), max(e.i, e.j)): k for k, e in enumerate(edges)}
+    adj: dict[int, set] = {}
+    for e in edges:
+        adj.setdefault(e.i, set()).add(e.j)
+        adj.setdefault(e.j, set()).add(e.i)
+    # records[e] = [(other edge ids, consistent)] for each cycle through e tested on e's points
+    records: list[list[tuple[frozenset, bool]]] = [[] for _ in range(E)]
+    for k, e in enumerate(progress(edges, "check loops")):
+        cycles = _cycles(adj, e.i, e.j, cfg.loop_max_length)
+        weight = [
+            sum(
+                edges[where[(min(a, b), max(a, b))]].weight
+                for a, b in zip(c[:-1], c[1:], strict=True)
+            )
+            for c in cycles
+        ]
+        for c in [cycles[t] for t in np.argsort(weight, kind="stable")[: cfg.loop_max_cycles]]:
+            # the edge's points of j carried back along the cycle into i: j → … → i
+            uv, seen = e.uv_j, np.ones(len(e.uv_j), bool)
+            for a, b in zip(c[::-1][:-1], c[::-1][1:], strict=True):
+                uv = apply_homography(_G(edges, where, b, a), uv)
+                if b != e.i:
+                    seen &= _inside(uv, sizes[b])
+            if seen.sum() < cfg.loop_min_points:
+                continue
+            err = np.linalg.norm(uv[seen] - e.uv_i[seen], axis=1)
+            others = frozenset(
+                where[(min(a, b), max(a, b))] for a, b in zip(c[:-1], c[1:], strict=True)
+            )
+            records[k].append((others, bool(np.median(err) <= cfg.loop_error_px)))
+    tested = np.array([len(r) for r in records], np.int64)
+    active = np.ones(E, bool)
+    rejected: list[int] = []
+
+    def counts() -> tuple[np.ndarray, np.ndarray]:
+        """Per edge: its live consistent cycles, and its live inconsistent cycles whose other
+        edges are each confirmed by a live consistent cycle that avoids it."""
+        live = [[(o, ok) for o, ok in records[k] if active[list(o)].all()] for k in range(E)]
+        n_cons = np.array([sum(ok for _, ok in r) for r in live], np.int64)
+        # through[f][k]: live consistent cycles of f that pass through k
+        through: list[dict[int, int]] = [{} for _ in range(E)]
+        for f in range(E):
+            for o, ok in live[f]:
+                if ok:
+                    for k in o:
+                        through[f][k] = through[f].get(k, 0) + 1
+        contra = np.zeros(E, np.int64)
+        for k in range(E):
+            if not active[k]:
+                continue
+            for o, ok in live[k]:
+                if not ok and all(n_cons[f] - through[f].get(k, 0) > 0 for f in o):
+                    contra[k] += 1
+        return n_cons, contra
+
+    at_rejection: dict[int, tuple[int, int]] = {}
+    while True:
+        n_cons, contra = counts()
+        margin = contra - cfg.loop_ratio * n_cons
+        bad = active & (contra >= cfg.loop_min_cycles) & (margin >= 0)
+        if not bad.any():
+            break
+        worst = int(np.flatnonzero(bad)[np.argmax(margin[bad])])
+        active[worst] = False
+        rejected.append(worst)
+        at_rejection[worst] = int(n_cons[worst]), int(contra[worst])
+    for k, (c, x) in at_rejection.items():  # a rejected edge keeps the evidence that did it
+        n_cons[k], contra[k] = c, x
+    return LoopEvidence(
+        tested=tested,
+        consistent=n_cons,
+        contradicting=contra,
+        rejected=rejected,
+    )
+
+
+# --- build-graph's entry point -----------------------------------------------------------------
+
+
+@dataclass
+class CheckResults:
+    """Per tested pair (in the order given): the scores and the new verdicts."""
+
+    accepted: np.ndarray
+    reason: list[str]
+    #: agreement inside/outside the inlier hull and the windows counted (NaN / -1 untested)
+    agree_inside: np.ndarray
+    agree_outside: np.ndarray
+    windows_inside: np.ndarray
+    windows_outside: np.ndarray
+    #: cycles tested, consistent, contradicting (-1 when the pair was no edge at that stage)
+    loops_tested: np.ndarray
+    loops_consistent: np.ndarray
+    loops_contradicting: np.ndarray
+    #: rejected homographies before the one kept (0: the first fit stands)
+    refits: np.ndarray
+    #: the homography and inliers of each pair after the checks
+    G: list
+    inliers: list
+    seconds_conflicting: float = 0.0
+    seconds_loops: float = 0.0
+
+    @property
+    def rejected_conflicting(self) -> int:
+        return int(sum(r == REASON_CONFLICTING for r in self.reason))
+
+    @property
+    def rejected_loops(self) -> int:
+        return int(sum(r == REASON_LOOPS for r in self.reason))
+
+
+def check_edges(
+    pairs: list[tuple[int, int, np.ndarray, np.ndarray, bool, str]],
+    images,
+    keypoints,
+    sizes: list[tuple[int, int]],
+    cfg: GraphChecksConfig,
+    rematch=None,
+) -> CheckResults:
+    """Run both checks over the verified pairs.
+
+    ``pairs``: (i, j, i_G_j, inlier index pairs [in i, in j], accepted, reason) per tested
+    pair; ``images(k)`` the grey image of node k; ``keypoints(k)`` its (N, 2) keypoints;
+    ``rematch(row, rejected_Gs)`` fits the pair again without the matches those
+    homographies explain: (G, inliers) if that passes the edge rule, else None.
+    Deterministic: the result depends only on the pairs, the images and the config.
+    """
+    t0 = time.perf_counter()
+    P = len(pairs)
+    accepted = np.array([p[4] for p in pairs], bool).reshape(P)
+    reason = [p[5] for p in pairs]
+    nan = np.full(P, np.nan)
+    res = CheckResults(
+        accepted, reason, nan.copy(), nan.copy(), np.full(P, -1), np.full(P, -1),
+        np.full(P, -1), np.full(P, -1), np.full(P, -1), np.zeros(P, np.int64),
+        [p[2] for p in pairs], [p[3] for p in pairs],
+    )  # fmt: skip
+    if cfg.conflicting:
+        for r in progress(np.flatnonzero(accepted), "check overlaps"):
+            i, j, G, inl = pairs[r][:4]
+            rejected: list[np.ndarray] = []
+            while True:
+                ag = overlap_agreement(images(i), images(j), G, keypoints(i)[inl[:, 0]], cfg)
+                if not ag.conflicting(cfg):
+                    break
+                rejected.append(G)
+                again = None
+                if rematch is not None and len(rejected) <= cfg.conflict_retries:
+                    again = rematch(r, tuple(rejected))
+                if again is None:
+                    accepted[r] = False
+                    reason[r] = REASON_CONFLICTING
+                    break
+                G, inl = again
+            res.agree_inside[r], res.agree_outside[r] = ag.inside, ag.outside
+            res.windows_inside[r], res.windows_outside[r] = ag.n_inside, ag.n_outside
+            res.refits[r] = len(rejected) if accepted[r] else 0
+            res.G[r], res.inliers[r] = G, inl
+    res.seconds_conflicting = time.perf_counter() - t0
+    if cfg.loops:
+        rows = np.flatnonzero(accepted)
+        edges = []
+        for r in rows:
+            i, j, G, inl = pairs[r][0], pairs[r][1], res.G[r], res.inliers[r]
+            edges.append(
+                _Edge(i, j, np.asarray(G, np.float64), keypoints(i)[inl[:, 0]],
+                      keypoints(j)[inl[:, 1]], 1.0 / max(len(inl), 1))
+            )  # fmt: skip
+        ev = loop_consistency(edges, sizes, cfg)
+        res.loops_tested[rows] = ev.tested
+        res.loops_consistent[rows] = ev.consistent
+        res.loops_contradicting[rows] = ev.contradicting
+        for k in ev.rejected:
+            accepted[rows[k]] = False
+            reason[rows[k]] = REASON_LOOPS
+    res.seconds_loops = time.perf_counter() - t0 - res.seconds_conflicting
+    return res
+
+
+def apply_to_pairs(
+    results: list[tuple], base_path, features_path, names: list[str], config
+) -> tuple[list[tuple], CheckResults]:
+    """build-graph's one call: ``results`` are its verified pairs (i, j, G, inliers,
+    tentative, accepted, reason, seconds), in order; the images are read from ``base.h5``
+    and the features from ``features.h5`` as the checks need them (never all in memory).
+    Returns the pairs with the checks' verdicts (and, for a pair refitted, its new
+    homography and inliers) and the :class:`CheckResults` to record."""
+    import functools
+
+    import h5py
+
+    from vismem.base import read_base_image
+    from vismem.features import FeatureReader
+    from vismem.imageio import to_grey_u8
+    from vismem.matching import match_pair
+    from vismem.stages.build_graph import pair_seed
+
+    with h5py.File(base_path, "r") as fb, FeatureReader(features_path) as reader:
+
+        @functools.lru_cache(maxsize=64)
+        def image(k: int) -> np.ndarray:
+            return to_grey_u8(read_base_image(fb, names[k]))
+
+        @functools.cache
+        def keypoints(k: int) -> np.ndarray:
+            return reader[names[k]].keypoints_uv
+
+        def rematch(r: int, rejected: tuple):
+            i, j = results[r][0], results[r][1]
+            fa, fb_ = reader[names[i]], reader[names[j]]
+            seed = pair_seed(config.graph.seed, i, j) + len(rejected)
+            pm = match_pair(
+                fa, fb_, fa.image_size, fb_.image_size, config.matching, seed, exclude=rejected
+            )
+            if not pm.accepted:
+                return None
+            return np.asarray(pm.a_G_b, np.float64), pm.inliers_idx.astype(np.int32)
+
+        res = check_edges(
+            [(r[0], r[1], r[2], np.asarray(r[3]).reshape(-1, 2), r[5], r[6]) for r in results],
+            image,
+            keypoints,
+            [(int(fb["images"][nm].attrs["width"]), int(fb["images"][nm].attrs["height"]))
+             for nm in names],  # fmt: skip
+            config.graph_checks,
+            rematch,
+        )
+    out = [
+        (r[0], r[1], res.G[k], res.inliers[k], r[4], bool(res.accepted[k]), res.reason[k], *r[7:])
+        for k, r in enumerate(results)
+    ]
+    return out, res
+
+
+def write_checks(f, res: CheckResults, cfg: GraphChecksConfig) -> None:
+    """The checks' scores per tested pair (in ``pairs/``), their rule and counts in ``f``."""
+    p = f["pairs"]
+    p.create_dataset("conflict_agree_inside", data=res.agree_inside)
+    p.create_dataset("conflict_agree_outside", data=res.agree_outside)
+    p.create_dataset("conflict_windows_inside", data=res.windows_inside.astype(np.int64))
+    p.create_dataset("conflict_windows_outside", data=res.windows_outside.astype(np.int64))
+    p.create_dataset("conflict_refits", data=res.refits.astype(np.int64))
+    p.create_dataset("loops_tested", data=res.loops_tested.astype(np.int64))
+    p.create_dataset("loops_consistent", data=res.loops_consistent.astype(np.int64))
+    p.create_dataset("loops_contradicting", data=res.loops_contradicting.astype(np.int64))
+    f.attrs["checks_rule"] = cfg.rule_text()
+    f.attrs["rejected_conflicting"] = res.rejected_conflicting
+    f.attrs["rejected_loops"] = res.rejected_loops
+    if "timing" in f:  # machine-dependent, with build-graph's other timings
+        f["timing"].attrs["seconds_conflicting"] = res.seconds_conflicting
+        f["timing"].attrs["seconds_loops"] = res.seconds_loops
