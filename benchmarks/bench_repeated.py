@@ -97,8 +97,11 @@ def score_edges(base, names, feats, photos, G, inliers, accepted, pairs_ij):
     return len(true_set), n_false, recall, len(need)
 
 
-def graph_table(ws: Path, cfg) -> dict:
-    """Precision/recall of the accepted edges under each setting; returns the verdicts."""
+def graph_table(ws_off: Path, ws_on: Path, cfg) -> dict:
+    """Precision/recall of the accepted edges under each setting. ``ws_off``'s graph was
+    built with the checks off: each setting applies them to its edges (build-graph's own
+    function; the checks only ever look at accepted pairs); "both" is ``ws_on``'s graph,
+    built with the checks on."""
     from vismem.base import read_base
     from vismem.config import config_from_yaml
     from vismem.features import read_features
@@ -106,33 +109,56 @@ def graph_table(ws: Path, cfg) -> dict:
     from vismem.sim.scene import Scene
     from vismem.stages.build_graph import read_graph
 
-    base = read_base(ws / "base.h5")
-    g = read_graph(ws / "graph.h5")
-    names, feats, _ = read_features(ws / "features.h5")
+    base = read_base(ws_off / "base.h5")
+    names, feats, _ = read_features(ws_off / "features.h5")
     photos = Scene.from_config(config_from_yaml(base.scene_yaml).scene).photo_polygons()
-    results = [
-        (int(g.edge_i[e]), int(g.edge_j[e]), g.i_G_j[e], g.matches(e), 0, True, "accepted", 0.0)
-        for e in range(len(g.edge_i))
-    ]
+
+    def edges_of(ws):
+        g = read_graph(ws / "graph.h5")
+        return g, [
+            (int(g.edge_i[e]), int(g.edge_j[e]), g.i_G_j[e], g.matches(e), 0, True, "accepted", 0)
+            for e in range(len(g.edge_i))
+        ]
+
+    _, results = edges_of(ws_off)
     ij = [(r[0], r[1]) for r in results]
     out("| setting | edges | true | false | precision | recall (> 5 % shared) | rejected "
-        "conflicting / loops | refitted | seconds |")  # fmt: skip
+        "conflicting / loops | refitted | check seconds |")  # fmt: skip
     out("|---|---|---|---|---|---|---|---|---|")
     verdicts = {}
     for name, (c, lp) in SETTINGS.items():
-        t = time.perf_counter()
-        new, res = apply_to_pairs(
-            results, base, names, feats, cfg.replace("graph_checks", _checks(c, lp))
-        )
-        secs = time.perf_counter() - t
-        n_true, n_false, recall, n_need = score_edges(
-            base, names, feats, photos, res.G, res.inliers, res.accepted, ij
-        )
+        if name == "both":
+            g_on, on = edges_of(ws_on)
+            p = g_on.pairs
+            G, inl = [r[2] for r in on], [r[3] for r in on]
+            acc = np.ones(len(on), bool)
+            n_c = int(sum(x == "conflicting observations" for x in p["reason"]))
+            n_l = int(sum(x == "inconsistent loops" for x in p["reason"]))
+            with __import__("h5py").File(ws_on / "graph.h5") as f:
+                refits = int((f["pairs"]["conflict_refits"][()] > 0).sum())
+                secs = float(f["timing"].attrs["seconds_conflicting"]) + float(
+                    f["timing"].attrs["seconds_loops"]
+                )
+            n_true, n_false, recall, n_need = score_edges(
+                base, names, feats, photos, G, inl, acc, [(r[0], r[1]) for r in on]
+            )
+        else:
+            t = time.perf_counter()
+            chk = cfg.replace("graph_checks", _checks(c, lp))
+            _, res = apply_to_pairs(results, base, names, feats, chk)
+            secs = time.perf_counter() - t
+            n_true, n_false, recall, n_need = score_edges(
+                base, names, feats, photos, res.G, res.inliers, res.accepted, ij
+            )
+            n_c, n_l, refits = (
+                res.rejected_conflicting,
+                res.rejected_loops,
+                int((res.refits > 0).sum()),
+            )
         prec = n_true / max(n_true + n_false, 1)
         out(
-            f"| {name} | {int(res.accepted.sum())} | {n_true} | {n_false} | {prec:.3f} | "
-            f"{recall:.3f} of {n_need} | {res.rejected_conflicting} / {res.rejected_loops} | "
-            f"{int((res.refits > 0).sum())} | {secs:.1f} |"
+            f"| {name} | {n_true + n_false} | {n_true} | {n_false} | {prec:.3f} | "
+            f"{recall:.3f} of {n_need} | {n_c} / {n_l} | {refits} | {secs:.1f} |"
         )
         verdicts[name] = (prec, recall)
     out()
@@ -251,7 +277,7 @@ def bench_scene(kind: str, tmp: Path, spacing: float, n_tasks: int, servo_n: int
         f"{s_on['rejected_loops']} by loops) in {t_on:.1f} s (features reused; load "
         f"{os.getloadavg()[0]:.1f}).")  # fmt: skip
     out()
-    verdicts = graph_table(ws_off, cfg)
+    verdicts = graph_table(ws_off, ws_on, cfg)
     tasks = draw_tasks(cfg, n_tasks)
     plan_tasks({"graph unchecked": ws_off, "graph checked": ws_on}, cfg, tasks, servo_n)
     return verdicts

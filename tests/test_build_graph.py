@@ -25,6 +25,7 @@ from vismem.base import read_base
 from vismem.cli.main import app
 from vismem.config import load_config
 from vismem.features import read_features
+from vismem.graph_checks import REASON_CONFLICTING, REASON_LOOPS
 from vismem.sim.camera import (
     clip_convex,
     covered_area,
@@ -85,6 +86,14 @@ def test_edges_match_ground_truth_overlap(paper_ws):
     assert recall >= 0.95 and precision >= 0.95, (recall, precision)
     # pairs that share no photographed area have no edge under the default rule
     assert not any(ov[e] == 0 for e in edges)
+    # no photo repeats in the paper's scene: its checks against repeated content reject no
+    # edge and refit none (recall exactly as the pairwise rule gives it)
+    assert not set(graph.pairs["reason"]) & {REASON_CONFLICTING, REASON_LOOPS}
+    with h5py.File(paper_ws / "graph.h5") as f:
+        assert (f["pairs"]["conflict_refits"][()] == 0).all()
+        assert f.attrs["rejected_conflicting"] == 0 and f.attrs["rejected_loops"] == 0
+        tested = f["pairs"]["conflict_windows_outside"][()] >= 12
+        assert tested.sum() > 50  # the overlap check had something to compare
 
 
 def test_edge_geometry_is_the_true_plane_homography(paper_ws):
@@ -255,7 +264,12 @@ def test_cli_overlapping_photos_with_images_option(tmp_path, photo_folder):
     r = _invoke("build-graph", "-w", ws, "--images", photo_folder, "--json")
     assert r.exit_code == 0, r.output
     s = json.loads(r.stdout)
-    assert set(s) == {"stage", "graph", "images", "pairs_tested", "edges", "components", "seconds"}
+    assert set(s) == {
+        "stage", "graph", "images", "pairs_tested", "edges", "components", "seconds",
+        "rejected_conflicting", "rejected_loops",
+    }  # fmt: skip
+    # real photographs of one flat scene: no edge is taken for repeated content
+    assert s["rejected_conflicting"] == 0 and s["rejected_loops"] == 0
     assert s["stage"] == "build-graph" and s["graph"] == str(ws / "graph.h5")
     assert (s["images"], s["pairs_tested"], s["components"]) == (4, 6, 1)
     # the crops a0-a1, a1-a2, a2-a3 overlap; a0-a3 do not

@@ -4,7 +4,6 @@ graph, as repeated content would make one, is removed and the path planned aroun
 from __future__ import annotations
 
 import json
-import logging
 import shutil
 
 import h5py
@@ -52,7 +51,7 @@ def _plant_false_edge(ws, a: str, b: str) -> None:
     assert len(pairs) >= 40
 
 
-def test_plan_path_replans_around_a_false_edge(paper_workspace, tmp_path, caplog):
+def test_plan_path_replans_around_a_false_edge(paper_workspace, tmp_path):
     ws = tmp_path / "ws"
     shutil.copytree(paper_workspace, ws)
     path0, _, _ = read_path(Workspace(ws).path("paper"))
@@ -69,19 +68,17 @@ def test_plan_path_replans_around_a_false_edge(paper_workspace, tmp_path, caplog
     # without the check the path takes the planted edge and its own evaluation warns
     off = ws / "off.yaml"
     off.write_text(PAPER_CONFIG.read_text() + "plan: {verify_path: false}\n")
-    with caplog.at_level(logging.WARNING, logger="vismem"):
-        r = runner.invoke(
-            app, ["plan-path", "-w", str(ws), "--config", str(off), "--task", "off", "--json"]
-        )
+    r = runner.invoke(
+        app, ["plan-path", "-w", str(ws), "--config", str(off), "--task", "off", "--json"]
+    )
     assert r.exit_code == 0, r.output
     s = json.loads(r.stdout)
     assert s["path"] == ["initial", a, b, "desired"] and s["edges_removed"] == []
     _, _, attrs = read_path(Workspace(ws).path("off"))
     assert attrs["composition_error_px"]["median"] > 50
-    assert any("above plan.warn_error_px" in m for m in caplog.messages)
+    assert "WARNING: evaluation" in r.stderr and "above plan.warn_error_px" in r.stderr
 
     # with it (the default) the planted edge is found, removed and the path planned again
-    caplog.clear()
     r = plan("on")
     assert r.exit_code == 0, r.output
     s = json.loads(r.stdout)
@@ -90,6 +87,7 @@ def test_plan_path_replans_around_a_false_edge(paper_workspace, tmp_path, caplog
     assert frozenset((a, b)) not in hops
     _, _, attrs = read_path(Workspace(ws).path("on"))
     assert attrs["composition_error_px"]["median"] <= 2.0
+    assert "WARNING: plan-path: edge" in r.stderr and "above plan.warn_error_px" not in r.stderr
     assert json.loads(json.dumps(attrs["edges_removed"])) == s["edges_removed"]
 
 

@@ -68,6 +68,10 @@ class GraphChecksConfig:
         0.2, doc="reject when the fraction of disagreeing windows outside the inlier region "
         "exceeds the fraction inside it by more than this", min=0.0, max=1.0,
     )  # fmt: skip
+    conflict_prior_disagreement: float = option(
+        0.3, doc="the reference disagreement when the inlier region has too few windows to "
+        "measure its own", min=0.0, max=1.0,
+    )  # fmt: skip
     conflict_retries: int = option(
         2, doc="after a rejection, fits of the pair's other matches tried (its true relation "
         "may hide behind the repeated one)", min=0,
@@ -99,8 +103,10 @@ class GraphChecksConfig:
                 f"(sigma {self.conflict_blur_sigma_px:g} px) textured in either image "
                 f"(spread >= {self.conflict_texture_grey:g}) agree when ZNCC >= "
                 f"{self.conflict_ncc_min:g}; rejected when, with >= {self.conflict_min_windows} "
-                f"windows each side, the fraction of disagreeing windows outside the inliers' "
-                f"hull exceeds the fraction inside it by more than {self.conflict_margin:g}; "
+                f"windows outside the inliers' hull, the fraction of them that disagree exceeds "
+                f"the fraction inside it (or {self.conflict_prior_disagreement:g} when fewer "
+                f"than {self.conflict_min_windows} inside) by more than "
+                f"{self.conflict_margin:g}; "
                 f"then up to {self.conflict_retries} fits of the matches the rejected "
                 "homographies do not explain"
             )
@@ -129,8 +135,15 @@ class Agreement:
     n_outside: int
 
     def conflicting(self, cfg: GraphChecksConfig) -> bool:
-        enough = min(self.n_inside, self.n_outside) >= cfg.conflict_min_windows
-        return bool(enough and (1 - self.outside) - (1 - self.inside) > cfg.conflict_margin)
+        if self.n_outside < cfg.conflict_min_windows:
+            return False  # too little texture around the inliers to say anything
+        # the inlier region's own disagreement (misregistration, blur, noise) is the
+        # reference; a region too small to measure it gets the configured prior instead
+        if self.n_inside >= cfg.conflict_min_windows:
+            reference = 1.0 - self.inside
+        else:
+            reference = cfg.conflict_prior_disagreement
+        return bool((1.0 - self.outside) - reference > cfg.conflict_margin)
 
 
 def _local_stats(a: np.ndarray, b: np.ndarray, w: int):
@@ -280,26 +293,37 @@ def loop_consistency(
     tested = np.array([len(r) for r in records], np.int64)
     active = np.ones(E, bool)
     rejected: list[int] = []
+    # the records as flat arrays: owner edge, the cycle's other edges (-1 padded), verdict
+    owner = np.array([k for k in range(E) for _ in records[k]], np.int64)
+    others = np.full((len(owner), 3), -1, np.int64)
+    ok = np.zeros(len(owner), bool)
+    r = 0
+    for k in range(E):
+        for o, good in records[k]:
+            others[r, : len(o)] = sorted(o)
+            ok[r] = good
+            r += 1
+    pad = others < 0
+    safe = np.where(pad, 0, others)
 
     def counts() -> tuple[np.ndarray, np.ndarray]:
         """Per edge: its live consistent cycles, and its live inconsistent cycles whose other
         edges are each confirmed by a live consistent cycle that avoids it."""
-        live = [[(o, ok) for o, ok in records[k] if active[list(o)].all()] for k in range(E)]
-        n_cons = np.array([sum(ok for _, ok in r) for r in live], np.int64)
-        # through[f][k]: live consistent cycles of f that pass through k
-        through: list[dict[int, int]] = [{} for _ in range(E)]
-        for f in range(E):
-            for o, ok in live[f]:
-                if ok:
-                    for k in o:
-                        through[f][k] = through[f].get(k, 0) + 1
-        contra = np.zeros(E, np.int64)
-        for k in range(E):
-            if not active[k]:
-                continue
-            for o, ok in live[k]:
-                if not ok and all(n_cons[f] - through[f].get(k, 0) > 0 for f in o):
-                    contra[k] += 1
+        live = active[owner] & (active[safe] | pad).all(axis=1)
+        n_cons = np.bincount(owner[live & ok], minlength=E)
+        # through(f, k): live consistent cycles of f that pass through k
+        cons = live & ok
+        keys = (owner[cons, None] * E + safe[cons])[~pad[cons]]
+        uniq, cnt = np.unique(keys, return_counts=True)
+        bad = np.flatnonzero(live & ~ok)
+        f = safe[bad]
+        look = f * E + owner[bad, None]
+        through = np.zeros(look.shape, np.int64)
+        if len(uniq):
+            pos = np.minimum(np.searchsorted(uniq, look), len(uniq) - 1)
+            through = np.where(uniq[pos] == look, cnt[pos], 0)
+        confirmed = (n_cons[f] - through > 0) | pad[bad]
+        contra = np.bincount(owner[bad[confirmed.all(axis=1)]], minlength=E)
         return n_cons, contra
 
     at_rejection: dict[int, tuple[int, int]] = {}
