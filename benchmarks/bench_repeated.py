@@ -14,7 +14,7 @@ photographed area that have a true edge. Tasks are drawn as benchmarks/batch_ser
 them, over the scene's photos; each is planned on the graph without and with the checks,
 with plan-path's own check off and on, and its true prediction error is the median distance
 between ψN's points carried into ψ0 by the path's homographies and by the truth. The first
-``--servo-tasks`` tasks are servoed (potential, free robot) on the path of each setting.
+``--servo-tasks`` tasks are servoed (potential, the default UR5) with no check and with every check.
 """
 
 from __future__ import annotations
@@ -224,7 +224,7 @@ def plan_tasks(ws_by_setting: dict[str, Path], cfg, tasks, servo_n: int) -> None
         rows.append(row)
     keys = [k for k in rows[0] if k != "task"] if rows else []
     out("True prediction error of each planned path (median px; `–` no path), edges plan-path "
-        "removed in brackets, servo outcome (potential, free robot) where run:")  # fmt: skip
+        "removed in brackets, servo outcome (potential, UR5) where run:")  # fmt: skip
     out()
     out("| task | " + " | ".join(keys) + " |")
     out("|---|" + "---|" * len(keys))
@@ -364,7 +364,7 @@ def main() -> None:
     out()
     with tempfile.TemporaryDirectory() as d:
         tmp = Path(d)
-        for kind in a.scenes.split(","):
+        for kind in filter(None, a.scenes.split(",")):
             bench_scene(kind, tmp, a.spacing, a.tasks, a.servo_tasks)
         if not a.skip_real:
             bench_real_folders(tmp)

@@ -18,9 +18,9 @@ cues, applied by build-graph after every pair is verified, tell them apart:
    surroundings): cycles of three or four accepted edges, whose composed homography is
    checked on each edge's own inliers. An edge is rejected only with strong evidence:
    at least ``loop_min_cycles`` inconsistent cycles, each of whose other edges is itself
-   confirmed by a consistent cycle that does not pass through the edge, outnumbering its
-   consistent cycles ``loop_ratio`` to one; the worst such edge first, then the evidence
-   recounted without it.
+   confirmed by a consistent cycle that does not pass through the edge, and at least
+   ``loop_ratio`` times as many of them as its consistent cycles; the worst such edge
+   first, then the evidence recounted without it.
 """
 
 from __future__ import annotations
@@ -89,9 +89,8 @@ class GraphChecksConfig:
         2, doc="inconsistent cycles of confirmed edges needed to reject an edge", min=1
     )
     loop_ratio: float = option(
-        2.0, doc="... and they must outnumber the edge's consistent cycles by this factor",
-        min=1.0,
-    )  # fmt: skip
+        0.5, doc="... and be at least this times the edge's consistent cycles", min=0.0
+    )
     loop_max_cycles: int = option(64, doc="cycles tested per edge (the lightest first)", min=1)
 
     def rule_text(self) -> str:
