@@ -283,6 +283,98 @@ def bench_scene(kind: str, tmp: Path, spacing: float, n_tasks: int, servo_n: int
     return verdicts
 
 
+def bench_tiled_base(tmp: Path, n: int = 100) -> None:
+    """bench_graph_index.py's scaling scene (eight photos cycled over a grid, so photos
+    repeat), retrieval pairs: what the checks do to a base whose repetitions were not made
+    for them."""
+    from bench_graph_index import tiled_scene
+
+    from vismem.config import load_config
+    from vismem.stages import build_graph, capture_base
+
+    side = int(round(np.sqrt(n)))
+    extent = 0.06 * (side - 1)
+    cfg = load_config(PAPER)
+    cfg = cfg.replace("scene", tiled_scene(int(np.ceil((extent + 0.35) / 0.15)) + 1))
+    base = dataclasses.replace(
+        cfg.base, x_range_m=(0.0, extent), y_range_m=(0.0, extent), spacing_m=0.06
+    )
+    cfg = cfg.replace("base", base).replace(
+        "graph", dataclasses.replace(cfg.graph, pairs="retrieval")
+    )
+    ws_off, ws_on = tmp / "tiled_off", tmp / "tiled_on"
+    capture_base.run_simulated(cfg, ws_off)
+    build_graph.run(cfg.replace("graph_checks", _checks(False, False)), ws_off)
+    ws_on.mkdir()
+    for f in ("base.h5", "features.h5"):
+        os.link(ws_off / f, ws_on / f)
+    build_graph.run(cfg, ws_on)
+    out(f"## bench_graph_index.py's tiled scene ({n} views, retrieval pairs)")
+    out()
+    out("Eight photos cycled over a grid in four orientations: photos repeat, but no two "
+        "neighbourhoods are alike.")  # fmt: skip
+    out()
+    graph_table(ws_off, ws_on, cfg)
+
+
+def bench_paper_batch(tmp: Path, n_tasks: int) -> None:
+    """The paper base (that of benchmarks/batch_servo.py): the checks must cost it no edge,
+    and plan-path's check must leave the batch generator's paths as they were."""
+    from batch_servo import DrawRules, draw_task
+
+    from vismem.config import load_config
+    from vismem.errors import TaskFailed
+    from vismem.path_io import read_path
+    from vismem.sim.scene import Scene
+    from vismem.stages import build_graph, capture_base, index, plan_path
+
+    cfg = load_config(PAPER)
+    ws_off, ws_on = tmp / "paper_off", tmp / "paper_on"
+    capture_base.run_simulated(cfg, ws_off)
+    build_graph.run(cfg.replace("graph_checks", _checks(False, False)), ws_off)
+    ws_on.mkdir()
+    for f in ("base.h5", "features.h5"):
+        os.link(ws_off / f, ws_on / f)
+    build_graph.run(cfg, ws_on)
+    index.run(cfg, ws_on)
+    out("## The paper base (configs/paper.yaml, as benchmarks/batch_servo.py builds it)")
+    out()
+    graph_table(ws_off, ws_on, cfg)
+    scene = Scene.from_config(cfg.scene)
+    same, removed, errs, planned = 0, 0, [], 0
+    for seed in range(n_tasks):
+        # the batch's generator without its UR5 reachability filter (planning only)
+        t = draw_task(seed, scene.photo_polygons(), cfg.camera.K, cfg.camera.size, DrawRules())
+        if t is None:
+            continue
+        paths = {}
+        for verify in (False, True):
+            name = f"b{seed}_{int(verify)}"
+            tcfg = cfg.replace("plan", dataclasses.replace(cfg.plan, verify_path=verify))
+            tcfg = tcfg.replace(
+                "task",
+                dataclasses.replace(cfg.task, name=name, initial=t.initial, desired=t.desired),
+            )
+            try:
+                p, _, attrs = read_path(plan_path.run(tcfg, ws_on, task=name))
+            except TaskFailed:
+                paths[verify] = None
+                continue
+            paths[verify] = [im.name for im in p.images]
+            if verify:
+                removed += len(attrs["edges_removed"])
+                errs.append(attrs["composition_error_px"]["median"])
+        planned += paths[True] is not None
+        same += paths[False] == paths[True]
+    out(
+        f"plan-path on {n_tasks} tasks of the batch's generator (seeds 0–{n_tasks - 1}, without "
+        f"the UR5 reachability filter): {planned} planned, {same} paths identical with the "
+        f"path check on and off, {removed} edges removed; true prediction error median of "
+        f"each path ≤ {max(errs) if errs else float('nan'):.2f} px."
+    )
+    out()
+
+
 def bench_real_folders(tmp: Path) -> None:
     """build-graph on folders of real photographs, checks on and off: no edge may go."""
     import cv2
@@ -354,6 +446,8 @@ def main() -> None:
     ap.add_argument("--tasks", type=int, default=6)
     ap.add_argument("--servo-tasks", type=int, default=2)
     ap.add_argument("--skip-real", action="store_true")
+    ap.add_argument("--batch-tasks", type=int, default=10, help="paper-base tasks; 0: skip")
+    ap.add_argument("--tiled", type=int, default=100, help="views of the tiled scene; 0: skip")
     ap.add_argument("--out", type=Path, default=ROOT / "docs" / "BENCHMARKS-repeated.md")
     a = ap.parse_args()
     out("# Repeated content: false edges, checked graphs and paths")
@@ -368,6 +462,10 @@ def main() -> None:
             bench_scene(kind, tmp, a.spacing, a.tasks, a.servo_tasks)
         if not a.skip_real:
             bench_real_folders(tmp)
+        if a.tiled:
+            bench_tiled_base(tmp, a.tiled)
+        if a.batch_tasks:
+            bench_paper_batch(tmp, a.batch_tasks)
     a.out.write_text("\n".join(LINES) + "\n")
 
 

@@ -31,7 +31,7 @@ def plan(full: bool, big: bool) -> list[list[str]]:
         ["bench_retrieval.py", "--sizes", "1e5,1e6,1e7" if full else "1e5,1e6"],
     ]
     if full:
-        runs += [["dask_lost_worker.py"], ["batch_servo.py"]]
+        runs += [["dask_lost_worker.py"], ["batch_servo.py"], ["bench_repeated.py"]]
     return runs
 
 
