@@ -145,7 +145,7 @@ def graph_table(ws_off: Path, ws_on: Path, cfg) -> dict:
         else:
             t = time.perf_counter()
             chk = cfg.replace("graph_checks", _checks(c, lp))
-            _, res = apply_to_pairs(results, base, names, feats, chk)
+            _, res = apply_to_pairs(results, ws_off / "base.h5", ws_off / "features.h5", names, chk)
             secs = time.perf_counter() - t
             n_true, n_false, recall, n_need = score_edges(
                 base, names, feats, photos, res.G, res.inliers, res.accepted, ij

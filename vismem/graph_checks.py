@@ -492,8 +492,10 @@ def apply_to_pairs(
             [(r[0], r[1], r[2], np.asarray(r[3]).reshape(-1, 2), r[5], r[6]) for r in results],
             image,
             keypoints,
-            [(int(fb["images"][nm].attrs["width"]), int(fb["images"][nm].attrs["height"]))
-             for nm in names],  # fmt: skip
+            [
+                (int(fb["images"][nm].attrs["width"]), int(fb["images"][nm].attrs["height"]))
+                for nm in names
+            ],  # fmt: skip
             config.graph_checks,
             rematch,
         )
