@@ -89,7 +89,7 @@ def test_closed_loop_free_camera_small_task():
     rec = res.to_record()
     from vismem.run_io import STEP_KEYS, SUMMARY_KEYS
 
-    assert set(STEP_KEYS) - {"q"} <= set(rec.steps)
+    assert set(STEP_KEYS) - {"q", "command"} <= set(rec.steps)
     assert set(SUMMARY_KEYS) <= set(rec.summary)
     T = res.steps
     assert rec.steps["visible_per_image"].shape == (T, sp.path.N + 1)

@@ -82,7 +82,7 @@ def test_not_converged_is_exit_1_with_the_run_written(ws):
 
 def test_bad_input(ws):
     result = servo(ws, "--robot", "kuka")
-    assert result.exit_code == 2 and "expected ur5 or free" in result.stderr
+    assert result.exit_code == 2 and "expected ur5, free or unicycle" in result.stderr
     result = servo(ws, "--method", "magic")
     assert result.exit_code == 2 and "expected one of potential" in " ".join(result.stderr.split())
     result = servo(ws, "--task", "nope")

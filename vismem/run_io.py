@@ -46,6 +46,8 @@ STEP_KEYS: dict[str, str] = {
     "twist": "(T, 6) commanded camera twist (v [m/s], ω [rad/s]) in the camera frame",
     "pp_in_psi0": "(T, 2) principal point of ψt in ψ0's pixels via estimated homographies",
     "q": "(T, 6) joint positions, rad (ur5 only)",
+    "command": "(T, 2) the wheels' realised command (v m/s, ω rad/s) after the robot's limits "
+    "(unicycle only)",
     "timing_ms": "(T, K) time of each part of the step, ms (names in attr timing_parts)",
     "tilt_est_deg": "(T,) tilt of the optical axis from the plane normal, from t_H_i (images)",
     "n_attracted": "(T,) points attracted by the potential (outside C_free); 0 for the baselines",

@@ -25,7 +25,11 @@ def command(
     ] = "potential",
     robot: Annotated[
         str | None,
-        typer.Option("--robot", help="ur5 (default) or free (ideal free-flying camera)."),
+        typer.Option(
+            "--robot",
+            help="ur5 (default), free (ideal free-flying camera) or unicycle (differential "
+            "drive on the floor, docs/mobile.md); overrides robot.kind.",
+        ),
     ] = None,
     max_steps: Annotated[
         int | None,
@@ -36,8 +40,8 @@ def command(
     from vismem.errors import BadInput, TaskFailed
     from vismem.stages import servo_sim
 
-    if robot is not None and robot not in ("ur5", "free"):
-        raise BadInput(f"--robot {robot!r}: expected ur5 or free.")
+    if robot is not None and robot not in ("ur5", "free", "unicycle"):
+        raise BadInput(f"--robot {robot!r}: expected ur5, free or unicycle.")
     cfg = load_config(common.config)
     name = task or cfg.task.name
     outs = servo_sim.run(

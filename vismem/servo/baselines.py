@@ -334,7 +334,7 @@ class _IBVSAlongPath(ServoController):
             elif fin.converged:
                 self.status, self.reason = "converged", "converged"
             else:
-                u = through_robot(fin.twist_scaled, self.parts.J_s)
+                u = self.final.command(fin, self.parts.J_s)
                 self._stall(self.N + 1, fin.mean_error, "|X_t|")
         if self.status != "running":
             u = self._zero()

@@ -13,6 +13,7 @@ from dataclasses import dataclass, fields
 from typing import ClassVar
 
 from vismem.options import option
+from vismem.posture import PostureConfig
 from vismem.servo.final_law import FinalLawConfig
 from vismem.servo.perception import PerceptionConfig
 from vismem.servo.potential_law import PotentialLawConfig
@@ -65,6 +66,10 @@ class ServoConfig:
     )
     progress: ProgressConfig = option(
         default_factory=ProgressConfig, doc="the stall rule of every method"
+    )
+    posture: PostureConfig = option(
+        default_factory=PostureConfig,
+        doc="a floor robot's final law (robot.kind: unicycle), in place of the 2.5D law",
     )
 
     def safeguards(self) -> dict[str, bool | str]:

@@ -28,7 +28,7 @@ import time
 
 import numpy as np
 
-from vismem.control import scaled_jacobian, through_robot
+from vismem.control import scaled_jacobian
 from vismem.log import logger
 from vismem.path import ImagePath
 from vismem.servo.config import ServoConfig
@@ -134,6 +134,10 @@ class ServoController:
         self.status = "running"
         self.reason = ""
 
+    def set_final_law(self, final: FinalLaw) -> None:
+        """Replace the final law (a floor robot's posture law: :mod:`vismem.servo.posture_law`)."""
+        self.parts.final = self.final = final
+
 
 class PotentialController(ServoController):
     """The paper's controller; call :meth:`step` with each new camera image.
@@ -232,7 +236,7 @@ class PotentialController(ServoController):
             elif fin.converged:
                 self.status, self.reason = "converged", "converged"
             else:
-                u = through_robot(fin.twist_scaled, self.parts.J_s)
+                u = self.final.command(fin, self.parts.J_s)
                 # progress on the mean of the last estimates, as convergence
                 self.progress.update(N, fin.mean_error)
         if self.status == "running" and self.progress.stalled:

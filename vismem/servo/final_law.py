@@ -14,7 +14,7 @@ from typing import ClassVar
 
 import numpy as np
 
-from vismem.control import final_law
+from vismem.control import final_law, through_robot
 from vismem.geometry import theta_u
 from vismem.options import option
 from vismem.servo.perception import H_DIRECT, H_NONE, PerceptionRecord, plane_tilt_deg
@@ -130,3 +130,9 @@ class FinalLaw:
         )
         twist_s = np.zeros(6) if within else final_law(dec.R, dec.t_over_d, cfg.gain)
         return FinalStep(twist_s, err, float(np.linalg.norm(X_mean)), tilt, nN, within)
+
+    def command(self, fin: FinalStep, J_s: np.ndarray | None) -> np.ndarray:
+        """The robot command of a step: the twist itself for a 6-DOF camera, else the
+        least-squares command J_s⁺ F_a (a floor robot uses the posture law instead,
+        :class:`~vismem.servo.posture_law.PostureFinalLaw`)."""
+        return through_robot(fin.twist_scaled, J_s)

@@ -233,6 +233,8 @@ def run_closed_loop(
     }
     if robot_kind == "ur5":
         rows["q"] = []
+    if getattr(robot, "n_commands", 6) < 6:
+        rows["command"] = []
     result = RunResult(
         method=getattr(controller, "method", "?"),
         robot=robot_kind,
@@ -268,6 +270,8 @@ def _loop(controller, robot, renderer, cfg: LoopConfig, rng, rows, result, progr
     noise = np.empty(renderer.size[::-1], np.int16) if cfg.image_noise_sigma_grey > 0 else None
     w_max = math.radians(cfg.max_angular_velocity_deg_s)
     f_px = float(np.mean(np.diag(renderer.K)[:2]))
+    #: commands the robot takes: 6 for a camera twist, 2 for a unicycle's (v, ω)
+    n_commands = getattr(robot, "n_commands", 6)
     poses = []
     reason = f"max steps ({cfg.max_steps}) reached"
     converged = False
@@ -287,7 +291,14 @@ def _loop(controller, robot, renderer, cfg: LoopConfig, rng, rows, result, progr
         twist, _ = saturate(_profiled(out, cfg, f_px), cfg.max_linear_velocity_mps, w_max)
         st = None
         if out.status == "running":
-            st = robot.step(twist, cfg.dt_s)
+            if n_commands < 6:
+                # a robot with fewer degrees of freedom takes the law's command u, scaled as
+                # the twist it makes (the profile and the saturation keep its direction); it
+                # applies its own limits, and the twist recorded is the one its wheels made
+                st = robot.step(_command(out, n_commands, twist), cfg.dt_s)
+                twist = robot.J_r @ robot.u
+            else:
+                st = robot.step(twist, cfg.dt_s)
         t3 = time.perf_counter()
         tm = out.timings or {}
         rows["t_s"].append(t)
@@ -320,6 +331,8 @@ def _loop(controller, robot, renderer, cfg: LoopConfig, rng, rows, result, progr
         rows["n_attracted"].append(out.n_attracted)
         if "q" in rows:
             rows["q"].append(np.array(robot.q, float))
+        if "command" in rows:
+            rows["command"].append(robot.u.copy() if st is not None else np.zeros(n_commands))
         if k % cfg.anim_every == 0:
             result.anim_steps.append(k)
             result.anim_tracked_uv.append(
@@ -355,6 +368,19 @@ def _profiled(out, cfg: LoopConfig, f_px: float) -> np.ndarray:
         settle_error(out, f_px),
         cfg.equal_ramp_error,
     )
+
+
+def _command(out, n: int, twist: np.ndarray) -> np.ndarray:
+    """The law's robot command u of a step, scaled as its twist was (``twist``: after the
+    speed profile and the saturation, along the same direction); a step that commands
+    nothing (blind, stopped) records the zero twist instead, which is no command at all."""
+    u = None if out.command is None else np.asarray(out.command, float)
+    norm = float(np.linalg.norm(out.twist))
+    if u is None or u.shape != (n,) or norm == 0.0:
+        if norm > 0.0:
+            raise ValueError(f"controller step has a twist but no ({n},) robot command")
+        return np.zeros(n)
+    return u * (float(np.linalg.norm(twist)) / norm)
 
 
 def _finish(result: RunResult, poses: list, controller_cfg, cfg: LoopConfig) -> None:

@@ -32,21 +32,41 @@ METHOD_SECTIONS = {
 }
 
 
-def make_controller(method: str, config: Config, path, K: np.ndarray):
+def make_controller(method: str, config: Config, path, K: np.ndarray, robot=None):
     """The controller of ``method``, configured from its section of ``config``.
 
     The baselines share the potential's front end (tracking, homographies, the
     visibility rule) and its final 2.5D law, so they also read the ``servo`` section.
+    ``robot`` (optional) is the robot the commands go to: a unicycle's Jacobian J_r makes
+    every law command its wheels, and its final law is the posture law (docs/mobile.md).
     """
+    J_r = getattr(robot, "J_r", None)
     if method == "potential":
         from vismem.servo.controller import PotentialController
 
-        return PotentialController(path, K, config.servo, dt_s=config.loop.dt_s)
-    from vismem.servo.baselines import make_baseline
-    from vismem.servo.speed_profile import method_options
+        ctrl = PotentialController(path, K, config.servo, J_r, dt_s=config.loop.dt_s)
+    else:
+        from vismem.servo.baselines import make_baseline
+        from vismem.servo.speed_profile import method_options
 
-    section = method_options(method, getattr(config, METHOD_SECTIONS[method]), config.loop)
-    return make_baseline(method, path, K, section, config.servo, config.loop.dt_s)
+        section = method_options(method, getattr(config, METHOD_SECTIONS[method]), config.loop)
+        ctrl = make_baseline(method, path, K, section, config.servo, config.loop.dt_s, J_r)
+    if getattr(robot, "kind", "") == "unicycle":
+        from vismem.servo.posture_law import PostureFinalLaw
+
+        parts = ctrl.parts
+        ctrl.set_final_law(
+            PostureFinalLaw(
+                config.servo.final,
+                parts.points.n_final_eff,
+                parts.dt_s,
+                config.servo.posture,
+                robot.b_T_c,
+                config.servo.plane_distance_m,
+                parts.J_s,
+            )  # fmt: skip
+        )
+    return ctrl
 
 
 def _methods(method: str) -> list[str]:
@@ -112,7 +132,7 @@ def run(
                 f"robot {config.robot.kind}: the task's initial camera pose is not reachable "
                 f"({start.reason}); move the task or the robot's base (robot.base_xyz)."
             )
-        controller = make_controller(m, config, path, K)
+        controller = make_controller(m, config, path, K, robot_model)
         pbar = bar(f"servo {m}", total=config.loop.max_steps)
 
         def tick(k, step_out, pbar=pbar):

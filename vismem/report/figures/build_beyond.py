@@ -11,9 +11,9 @@ import numpy as np
 
 from vismem.log import logger
 from vismem.path import ImagePath
-from vismem.report.figures import animation, series
+from vismem.report.figures import animation, mobile, series
 from vismem.report.figures.figure import Drawing, Figure
-from vismem.report.loading import PROPOSED, TaskData, lookup_int
+from vismem.report.loading import PROPOSED, TaskData, _stored_config, lookup_int
 
 #: the animation's frame budget
 MAX_ANIM_FRAMES = 60
@@ -23,7 +23,7 @@ def figures(d: Drawing, base) -> list[Figure]:
     """The figures beyond the paper, in page order; ``base`` (or None) gives the scene."""
     t0 = time.perf_counter()
     scene, camera = _scene_and_camera(base)
-    figs = [_traj3d(d, scene), _visible(d), _twist(d), _potential(d)]
+    figs = [_traj3d(d, scene), *_floor_robot(d, scene), _visible(d), _twist(d), _potential(d)]
     logger.debug("other figures: %.2f s", time.perf_counter() - t0)
     t0 = time.perf_counter()
     figs.append(_animation(d, scene, camera))
@@ -60,6 +60,69 @@ def _traj3d(d: Drawing, scene) -> Figure:
         ),
         note="" if texture is not None else "No simulated base: the scene is not drawn.",
     )
+
+
+def _unicycle_of(run):
+    """The :class:`~vismem.sim.unicycle.UnicycleConfig` a floor robot's run was made with,
+    or None for another robot."""
+    if run.summary.get("robot") != "unicycle":
+        return None
+    from vismem.config import Config
+
+    robot = _stored_config(run).get("robot")
+    return Config({"robot": robot} if isinstance(robot, dict) else {}).robot.unicycle
+
+
+def _floor_robot(d: Drawing, scene) -> list[Figure]:
+    """A floor robot's trajectory on the floor and its wheel commands (docs/mobile.md)."""
+    from vismem.geometry import pose_inv
+    from vismem.sim.unicycle import camera_mount
+
+    td = d.td
+    mounts = {m: _unicycle_of(r) for m, r in td.runs.items()}
+    mounts = {m: u for m, u in mounts.items() if u is not None}
+    if not mounts:
+        return []
+    tracks, commands = {}, {}
+    for m, u in mounts.items():
+        r = td.runs[m]
+        commands[m] = {k: r.steps.get(k) for k in ("t_s", "command", "phase")}
+        if r.w_T_c is None:
+            continue
+        bases = np.asarray(r.w_T_c) @ pose_inv(camera_mount(u))
+        tracks[m] = {
+            "camera_xy": np.asarray(r.w_T_c)[:, :2, 3],
+            "axle_xy": bases[:, :2, 3],
+            "heading": np.arctan2(bases[:, 1, 0], bases[:, 0, 0]),
+        }
+    u = mounts.get(PROPOSED) or next(iter(mounts.values()))
+    floor = Figure(
+        "floor",
+        "The robot on the floor",
+        "Ground-truth tracks of each run's camera centre (solid) and wheel-axle centre "
+        "(dashed) over the photos on the floor, with the path images' optical centres; arrows: "
+        "the heading at the start and the end (simulator ground truth, for evaluation only).",
+        mobile.floor_trajectories(
+            d.out("floor"),
+            photos=[] if scene is None else scene.photo_polygons(),
+            runs=tracks,
+            path_centres=None if td.gt is None else td.gt[:, :2, 3],
+            stopped={m: m in d.stopped for m in tracks},
+        ),
+        note="" if tracks else "No run stores ground-truth poses.",
+    )
+    wheels = Figure(
+        "wheels",
+        "Wheel commands v and ω over time",
+        "The forward speed of the axle centre and the turn rate the robot realised, within its "
+        "speed limits (dotted); dashed vertical: the switch to the posture law.",
+        mobile.wheel_commands(
+            d.out("wheels"),
+            commands,
+            limits=(u.max_speed_mps, np.radians(u.max_turn_rate_deg_s)),
+        ),
+    )
+    return [floor, wheels]
 
 
 def _visible(d: Drawing) -> Figure:

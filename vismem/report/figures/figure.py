@@ -25,6 +25,11 @@ FIGURES = {
     "potential": "potential.png",
     "anim": "anim_potential.gif",
 }
+#: the figures made only when a run is a floor robot's (robot.kind: unicycle)
+FLOOR_ROBOT_FIGURES = {
+    "floor": "floor_trajectory.png",
+    "wheels": "wheel_commands.png",
+}
 
 
 @dataclass
@@ -79,7 +84,7 @@ class Drawing:
 
     def out(self, key: str) -> Path:
         """Where figure ``key`` is written."""
-        return self.folder / FIGURES[key]
+        return self.folder / (FIGURES.get(key) or FLOOR_ROBOT_FIGURES[key])
 
 
 def _path_centres(path: ImagePath) -> np.ndarray:
