@@ -24,8 +24,9 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from vismem import __version__
-from vismem.errors import ArtefactError, BadInput
+from vismem import __version__, killpoints
+from vismem.errors import ArtefactError, BadInput, StaleArtefact
+from vismem.options import shown
 
 #: schema name → (current version, the command that writes it)
 SCHEMAS: dict[str, tuple[int, str]] = {
@@ -57,12 +58,72 @@ def text_sha256(text: str) -> str:
 
 
 def check_writable(path: Path, overwrite: bool) -> None:
-    """Refuse to replace an existing artefact unless ``overwrite``; call before any work."""
+    """Refuse to replace an existing artefact unless ``overwrite``, and refuse a place that
+    cannot be written; call before any work, so that a stage never computes for nothing."""
+    path = Path(path)
     if path.exists() and not overwrite:
         raise BadInput(
             f"{path} already exists. Pass --overwrite to replace it "
             "(the old file stays untouched until the new one is complete)."
         )
+    if path.is_dir():
+        raise BadInput(f"{path} is a folder, where this stage writes a file; move it away.")
+    check_can_write(path.parent)
+
+
+def check_can_write(folder: Path) -> None:
+    """Raise :class:`BadInput` unless files can be created in ``folder`` (or, when it does not
+    exist yet, in its nearest existing parent, where it would be created). Asked of the OS
+    (access rights, a read-only mount) rather than by writing a probe file, which would change
+    the folder's modification time on a run that is then refused."""
+    folder = Path(folder)
+    existing = folder
+    while not existing.exists() and existing != existing.parent:
+        existing = existing.parent
+    if not existing.is_dir():
+        raise BadInput(
+            f"{existing} is a file, not a folder: the workspace (-w) must be a folder or a new "
+            "name. Choose another workspace."
+        )
+    effective = os.access in os.supports_effective_ids
+    why = None
+    if not os.access(existing, os.W_OK | os.X_OK, effective_ids=effective):
+        why = "Permission denied"
+    else:
+        with contextlib.suppress(OSError):
+            if os.statvfs(existing).f_flag & os.ST_RDONLY:
+                why = "read-only file system"
+    if why:
+        raise BadInput(
+            f"{existing}: cannot write here ({why}). Fix its permissions or choose a "
+            "workspace on a writable disk (-w)."
+        )
+
+
+#: exceptions a damaged HDF5 file raises while it is read (a deleted dataset is a KeyError, an
+#: overwritten block an OSError, a mangled attribute a ValueError or TypeError)
+_READ_ERRORS = (KeyError, OSError, ValueError, TypeError, IndexError, AttributeError)
+
+
+class ArtefactFile(h5py.File):
+    """An artefact opened for reading: an error of h5py while it is read inside ``with``
+    becomes an :class:`ArtefactError` naming the file and the command that remakes it."""
+
+    vismem_maker = ""
+
+    def __exit__(self, exc_type, exc, tb):
+        super().__exit__(exc_type, exc, tb)
+        if exc_type is not None and issubclass(exc_type, _READ_ERRORS):
+            raise ArtefactError(
+                f"{self.vismem_path} is damaged: reading it failed ({type(exc).__name__}: "
+                f"{_first_line(exc)}). Remake it with `{self.vismem_maker}` and --overwrite."
+            ) from None
+        return False
+
+
+def _first_line(exc: BaseException) -> str:
+    text = str(exc).strip().splitlines()
+    return (text[0] if text else "")[:200]
 
 
 @contextlib.contextmanager
@@ -76,8 +137,8 @@ def write_artefact(
 ) -> Iterator[h5py.File]:
     """Open a temporary HDF5 file to write ``schema`` into, then rename it to ``path``.
 
-    On any exception inside the ``with`` block the temporary file is removed
-    and ``path`` is left exactly as it was.
+    On any exception inside the ``with`` block (a full disk included) the temporary file is
+    closed and removed and ``path`` is left exactly as it was.
     """
     if schema not in SCHEMAS:
         raise ValueError(f"unknown schema {schema}")
@@ -86,22 +147,41 @@ def write_artefact(
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     input_hashes = {name: file_sha256(Path(p)) for name, p in (inputs or {}).items()}
+    f = None
     try:
-        with h5py.File(tmp, "w") as f:
-            f.attrs["schema"] = schema
-            f.attrs["schema_version"] = SCHEMAS[schema][0]
-            f.attrs["vismem_version"] = __version__
-            f.attrs["created"] = _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")
-            f.attrs["config_yaml"] = config_yaml
-            f.attrs["config_sha256"] = text_sha256(config_yaml)
-            f.attrs["inputs_sha256"] = json.dumps(input_hashes, sort_keys=True)
-            f.attrs["command"] = command_line
-            yield f
-        with open(tmp, "rb") as fh:
-            os.fsync(fh.fileno())
+        # built in memory and written out in one go: HDF5 writes a file on disk lazily, from
+        # its caches, at moments Python does not see (objects being freed), so a full disk
+        # there cannot be caught and ended in a segmentation fault; a plain write of the
+        # finished image fails with an ordinary OSError instead
+        f = h5py.File(tmp.name, "w", driver="core", backing_store=False)
+        f.attrs["schema"] = schema
+        f.attrs["schema_version"] = SCHEMAS[schema][0]
+        f.attrs["vismem_version"] = __version__
+        f.attrs["created"] = _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")
+        f.attrs["config_yaml"] = config_yaml
+        f.attrs["config_sha256"] = text_sha256(config_yaml)
+        f.attrs["inputs_sha256"] = json.dumps(input_hashes, sort_keys=True)
+        f.attrs["command"] = command_line
+        yield f
+        f.flush()
+        image = f.id.get_file_image()
+        done, f = f, None
+        done.close()
+        try:
+            with open(tmp, "wb") as fh:
+                fh.write(image)
+                fh.flush()
+                os.fsync(fh.fileno())
+        except OSError as e:  # name the artefact, not its temporary file
+            raise OSError(e.errno, e.strerror, str(path)) from None
+        del image
+        killpoints.reached("before-rename")
         os.replace(tmp, path)
     except BaseException:
-        with contextlib.suppress(FileNotFoundError):
+        if f is not None:
+            with contextlib.suppress(Exception):
+                f.close()
+        with contextlib.suppress(OSError):
             tmp.unlink()
         raise
 
@@ -112,27 +192,77 @@ def open_artefact(path: Path, schema: str) -> h5py.File:
     version, maker = SCHEMAS[schema]
     if not path.exists():
         raise ArtefactError(f"{path} does not exist. Make it first with `{maker}`.")
+    if not path.is_file():
+        raise ArtefactError(f"{path} is not a file; remove it and make it with `{maker}`.")
     try:
-        f = h5py.File(path, "r")
+        f = ArtefactFile(path, "r")
     except OSError as e:
         raise ArtefactError(
-            f"{path} is not a readable HDF5 file ({e}). Remake it with `{maker}` and --overwrite."
+            f"{path} is not a readable HDF5 file ({_first_line(e)}). Remake it with `{maker}` "
+            "and --overwrite."
         ) from None
-    found = f.attrs.get("schema")
-    found_version = f.attrs.get("schema_version")
+    f.vismem_path, f.vismem_maker = path, maker
+    try:
+        found = f.attrs.get("schema")
+        found_version = f.attrs.get("schema_version")
+    except _READ_ERRORS as e:
+        f.close()
+        raise ArtefactError(
+            f"{path} is damaged: its header cannot be read ({_first_line(e)}). Remake it with "
+            f"`{maker}` and --overwrite."
+        ) from None
+    found, found_version = (
+        v.item() if isinstance(v, np.generic) else v for v in (found, found_version)
+    )
+    if isinstance(found, bytes):
+        found = found.decode("utf-8", "replace")
     if found != schema:
         f.close()
         raise ArtefactError(
-            f"{path} has schema {found!r}, expected {schema!r}. "
+            f"{path} has schema {shown(found)}, expected {schema!r}. "
             f"It is not the file this stage reads; make it with `{maker}`."
         )
-    if found_version is None or int(found_version) != version:
+    if not _is_version(found_version, version):
         f.close()
         raise ArtefactError(
-            f"{path} is a {schema} artefact of version {found_version}, but this vismem "
+            f"{path} is a {schema} artefact of version {shown(found_version)}, but this vismem "
             f"({__version__}) reads version {version}. Remake it with `{maker}` and --overwrite."
         )
     return f
+
+
+def _is_version(found, version: int) -> bool:
+    return isinstance(found, int) and not isinstance(found, bool) and found == version
+
+
+_hash_cache: dict[tuple, str] = {}
+
+
+def _cached_sha256(path: Path) -> str:
+    st = path.stat()
+    key = (str(path.resolve()), st.st_size, st.st_mtime_ns, st.st_ino)
+    if key not in _hash_cache:
+        _hash_cache[key] = file_sha256(path)
+    return _hash_cache[key]
+
+
+def check_inputs(path: Path, schema: str, inputs: Mapping[str, Path]) -> None:
+    """Refuse ``path`` when an input it recorded (by sha256) is no longer the file in the
+    workspace: using it would mix results of two different inputs. Every stage reports a
+    stale artefact this same way, naming the command that remakes it."""
+    path = Path(path)
+    _, maker = SCHEMAS[schema]
+    with open_artefact(path, schema) as f:
+        recorded = json.loads(str(f.attrs.get("inputs_sha256", "{}")) or "{}")
+    if not isinstance(recorded, dict):
+        recorded = {}
+    for name, p in inputs.items():
+        p = Path(p)
+        if name in recorded and p.is_file() and recorded[name] != _cached_sha256(p):
+            raise StaleArtefact(
+                f"{path} is stale: it was made from another {p.name} than the one now at {p} "
+                f"(rebuilt since). Remake it with `{maker}` and --overwrite."
+            )
 
 
 def write_str_list(group: h5py.Group, name: str, values: list[str]) -> None:

@@ -16,7 +16,8 @@ from typing import Any
 import yaml
 
 from vismem.errors import ConfigError
-from vismem.options import from_mapping, to_plain
+from vismem.options import did_you_mean, from_mapping, shown, shown_key, to_plain
+from vismem.yamlio import load_yaml, parse_yaml
 
 #: section name → (module, option class, what it configures)
 SECTIONS: dict[str, tuple[str, str, str]] = {
@@ -69,10 +70,11 @@ class Config:
         label = f"{source}: " if source else ""
         if not isinstance(data, dict):
             raise ConfigError(f"{label}expected a mapping of sections at the top level.")
-        unknown = sorted(set(data) - set(SECTIONS))
+        unknown = sorted(str(k) for k in data if k not in SECTIONS)
         if unknown:
             raise ConfigError(
-                f"{label}{unknown[0]}: unknown section. Known sections: {', '.join(SECTIONS)}."
+                f"{label}{shown_key(unknown[0])}: unknown section."
+                f"{did_you_mean(unknown[0], SECTIONS)} Known sections: {', '.join(SECTIONS)}."
             )
         self._raw = data
         self._sections: dict[str, Any] = {}
@@ -88,6 +90,27 @@ class Config:
         if name not in self._sections:
             self._sections[name] = section_class(name)()
         return self._sections[name]
+
+    def given(self, section: str) -> bool:
+        """Whether the config file sets ``section`` (rather than leaving its defaults)."""
+        return section in self._raw
+
+    def check_same_world(self, world: Config, base: Path) -> None:
+        """Refuse a ``scene`` or ``camera`` section that differs from the world ``base`` was
+        rendered in: stages after capture-base render that world, and a different camera
+        would otherwise be ignored without a word."""
+        for section in ("scene", "camera"):
+            if not self.given(section):
+                continue
+            mine, theirs = to_plain(getattr(self, section)), to_plain(getattr(world, section))
+            if mine != theirs:
+                key = next(k for k in mine if mine[k] != theirs.get(k))
+                raise ConfigError(
+                    f"{self.source or 'the config'}: {section}.{key} is {shown(mine[key])} but "
+                    f"{base} was rendered with {shown(theirs.get(key))}. Later stages render the "
+                    f"base's world; remove the {section} section, or remake the base with this "
+                    "config (`vismem capture-base --config ... --overwrite`)."
+                )
 
     def replace(self, section: str, obj: Any) -> Config:
         """A copy with one section replaced (e.g. a CLI flag overriding a config value)."""
@@ -109,17 +132,9 @@ def load_config(path: Path | None) -> Config:
     if path is None:
         return Config()
     path = Path(path)
-    if not path.is_file():
-        raise ConfigError(f"{path}: config file not found.")
-    try:
-        data = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as e:
-        mark = getattr(e, "problem_mark", None)
-        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
-        raise ConfigError(f"{path}: not valid YAML{where} ({getattr(e, 'problem', e)}).") from None
-    return Config(data or {}, source=path)
+    return Config(load_yaml(path, "config file") or {}, source=path)
 
 
 def config_from_yaml(text: str) -> Config:
     """Rebuild the config stored in an artefact's ``config_yaml``."""
-    return Config(yaml.safe_load(text) or {})
+    return Config(parse_yaml(text, "the artefact's stored config") or {})

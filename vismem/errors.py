@@ -30,6 +30,10 @@ class ArtefactError(BadInput):
     """An artefact is missing, of the wrong schema or version, or unreadable."""
 
 
+class StaleArtefact(ArtefactError):
+    """An artefact was made from inputs that have changed since (an input hash differs)."""
+
+
 class TaskFailed(VismemError):
     """The task itself failed (no path found, servo did not converge). Exit code 1."""
 

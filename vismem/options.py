@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
+import reprlib
 import types
 import typing
 from collections.abc import Mapping
@@ -36,6 +38,30 @@ def option(
         value = default
         return dataclasses.field(default_factory=lambda: type(value)(value), metadata=meta)
     return dataclasses.field(default=default, metadata=meta)
+
+
+_SHOWN = reprlib.Repr()
+_SHOWN.maxlevel, _SHOWN.maxstring, _SHOWN.maxother = 2, 60, 60
+_SHOWN.maxlist = _SHOWN.maxtuple = _SHOWN.maxdict = _SHOWN.maxset = 6
+
+
+def shown(value: Any) -> str:
+    """``repr(value)`` cut short, for messages: a value in an error is a hint, not a dump
+    (a nested list of thousands of values would otherwise fill the screen)."""
+    return _SHOWN.repr(value)
+
+
+def shown_key(key: str) -> str:
+    """A key as written in messages, cut short (a user's key can be anything)."""
+    return key if len(key) <= 80 else key[:77] + "..."
+
+
+def did_you_mean(name: str, known) -> str:
+    """" Did you mean 'x'?" for the closest known name, or ""."""
+    import difflib
+
+    close = difflib.get_close_matches(name, list(known), n=1, cutoff=0.6)
+    return f" Did you mean {close[0]!r}?" if close else ""
 
 
 def _type_name(tp: Any) -> str:
@@ -71,21 +97,21 @@ def _convert(tp: Any, value: Any, where: str) -> Any:
                 return _convert(a, value, where)
             except ConfigError as e:
                 errors.append(e)
-        raise ConfigError(f"{where}: expected {_type_name(tp)}, got {value!r}.")
+        raise ConfigError(f"{where}: expected {_type_name(tp)}, got {shown(value)}.")
     if origin is Literal:
         if value not in get_args(tp):
-            raise ConfigError(f"{where}: expected one of {_type_name(tp)}, got {value!r}.")
+            raise ConfigError(f"{where}: expected one of {_type_name(tp)}, got {shown(value)}.")
         return value
     if dataclasses.is_dataclass(tp):
         return from_mapping(tp, value, where)
     if origin in (tuple, list):
         if not isinstance(value, list | tuple):
-            raise ConfigError(f"{where}: expected {_type_name(tp)}, got {value!r}.")
+            raise ConfigError(f"{where}: expected {_type_name(tp)}, got {shown(value)}.")
         args = get_args(tp)
         if origin is tuple and args and args[-1] is not Ellipsis:
             if len(value) != len(args):
                 raise ConfigError(
-                    f"{where}: expected {_type_name(tp)}, got {len(value)} values: {value!r}."
+                    f"{where}: expected {_type_name(tp)}, got {len(value)} values: {shown(value)}."
                 )
             return tuple(
                 _convert(a, v, f"{where}[{i}]")
@@ -98,22 +124,29 @@ def _convert(tp: Any, value: Any, where: str) -> Any:
         return value
     if tp is bool:
         if not isinstance(value, bool):
-            raise ConfigError(f"{where}: expected true or false, got {value!r}.")
+            raise ConfigError(f"{where}: expected true or false, got {shown(value)}.")
         return value
     if tp is int:
         if isinstance(value, bool) or not isinstance(value, int):
-            raise ConfigError(f"{where}: expected an integer, got {value!r}.")
+            raise ConfigError(f"{where}: expected an integer, got {shown(value)}.")
         return value
     if tp is float:
         if isinstance(value, bool) or not isinstance(value, int | float):
-            raise ConfigError(f"{where}: expected a number, got {value!r}.")
-        return float(value)
+            raise ConfigError(f"{where}: expected a number, got {shown(value)}.")
+        try:
+            value = float(value)
+        except OverflowError:  # an integer of hundreds of digits
+            value = math.inf
+        if not math.isfinite(value):
+            # NaN passes every range check and infinity only fails some: refuse both here
+            raise ConfigError(f"{where}: expected a finite number, got {shown(value)}.")
+        return value
     if tp is str:
         if not isinstance(value, str):
-            raise ConfigError(f"{where}: expected a string, got {value!r}.")
+            raise ConfigError(f"{where}: expected a string, got {shown(value)}.")
         return value
     if isinstance(tp, type) and not isinstance(value, tp):
-        raise ConfigError(f"{where}: expected {_type_name(tp)}, got {value!r}.")
+        raise ConfigError(f"{where}: expected {_type_name(tp)}, got {shown(value)}.")
     return value
 
 
@@ -124,9 +157,11 @@ def _check_range(f: dataclasses.Field, value: Any, where: str) -> None:
         if not isinstance(v, int | float) or isinstance(v, bool):
             continue
         if lo is not None and v < lo:
-            raise ConfigError(f"{where}: {v!r} is below the minimum {lo} ({f.metadata['doc']}).")
+            doc = f.metadata["doc"]
+            raise ConfigError(f"{where}: {shown(v)} is below the minimum {lo} ({doc}).")
         if hi is not None and v > hi:
-            raise ConfigError(f"{where}: {v!r} is above the maximum {hi} ({f.metadata['doc']}).")
+            doc = f.metadata["doc"]
+            raise ConfigError(f"{where}: {shown(v)} is above the maximum {hi} ({doc}).")
 
 
 def from_mapping(cls: type, data: Any, where: str = "") -> Any:
@@ -135,17 +170,20 @@ def from_mapping(cls: type, data: Any, where: str = "") -> Any:
     if data is None:
         data = {}
     if not isinstance(data, Mapping):
-        raise ConfigError(f"{label}: expected a mapping of keys, got {data!r}.")
+        raise ConfigError(f"{label}: expected a mapping of keys, got {shown(data)}.")
     hints = get_type_hints(cls)
     fields = {f.name: f for f in dataclasses.fields(cls)}
-    unknown = sorted(set(data) - set(fields))
+    unknown = sorted(str(k) for k in data if k not in fields)
     if unknown:
-        key = f"{where}.{unknown[0]}" if where else str(unknown[0])
+        key = f"{where}.{unknown[0]}" if where else unknown[0]
         moved = getattr(cls, "MOVED_KEYS", {}).get(unknown[0])
         if moved:
-            raise ConfigError(f"{key} moved to {moved} (the config follows the parts now).")
+            raise ConfigError(
+                f"{shown_key(key)} moved to {moved} (the config follows the parts now)."
+            )
         raise ConfigError(
-            f"{key}: unknown key. Known keys of {label}: {', '.join(sorted(fields))}."
+            f"{shown_key(key)}: unknown key.{did_you_mean(unknown[0], fields)} "
+            f"Known keys of {label}: {', '.join(sorted(fields))}."
         )
     kwargs = {}
     for name, value in data.items():

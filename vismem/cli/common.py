@@ -13,9 +13,12 @@ from __future__ import annotations
 import inspect
 import json
 import logging
+import math
 import shlex
+import signal
 import sys
 import textwrap
+import threading
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -24,13 +27,26 @@ from typing import Annotated
 import typer
 
 from vismem import artefacts, progress
-from vismem.errors import BadInput, TaskFailed, VismemError
+from vismem.errors import BadInput
 from vismem.log import logger
+
+
+def workspace_path(value: str | Path) -> Path:
+    """``-w``: an empty string would silently be the current folder."""
+    if isinstance(value, Path):
+        return value
+    if not value.strip():
+        raise typer.BadParameter("an empty path is not a workspace; give a folder name.")
+    return Path(value)
+
 
 WorkspaceOpt = Annotated[
     Path,
     typer.Option(
-        "--workspace", "-w", help="Workspace folder holding the artefacts (created if missing)."
+        "--workspace",
+        "-w",
+        help="Workspace folder holding the artefacts (created if missing).",
+        parser=workspace_path,
     ),
 ]
 ConfigOpt = Annotated[
@@ -195,10 +211,55 @@ def _setup_logging(verbose: bool, quiet: bool) -> None:
     logger.setLevel(logging.DEBUG if verbose else logging.WARNING if quiet else logging.INFO)
 
 
+#: a message is one paragraph: at most this many characters (a value shown in it is a hint)
+MAX_MESSAGE = 1500
+
+
 def _paragraph(prefix: str, message: str) -> str:
+    message = " ".join(message.split())
+    if len(message) > MAX_MESSAGE:
+        message = message[: MAX_MESSAGE - 3] + "..."
     return textwrap.fill(
         f"{prefix}{message}", width=100, break_long_words=False, break_on_hyphens=False
     )
+
+
+class Terminated(BaseException):
+    """SIGTERM, turned into an exception so that it unwinds like Ctrl-C: temporary files are
+    removed and the previous artefacts stay in place."""
+
+
+def _on_sigterm(signum, frame):
+    raise Terminated()
+
+
+def _context():
+    """The running command's click context (typer 0.29 vendors click as typer._click)."""
+    try:
+        from typer._click.globals import get_current_context
+    except ImportError:
+        from click import get_current_context
+    return get_current_context(silent=True)
+
+
+def _stage_name() -> str:
+    ctx = _context()
+    return ctx.info_name if ctx is not None and ctx.info_name else "vismem"
+
+
+def _check_finite_options() -> None:
+    """A NaN or an infinity given for a number on the command line passes typer's range
+    checks (every comparison with NaN is false) and poisons the results: refuse it."""
+    from vismem.errors import BadInput
+
+    ctx = _context()
+    if ctx is None:
+        return
+    for param in ctx.command.params:
+        value = ctx.params.get(param.name)
+        if isinstance(value, float) and not math.isfinite(value):
+            flag = param.opts[0] if param.opts else param.name
+            raise BadInput(f"{flag} {value}: expected a finite number.")
 
 
 def execute(
@@ -215,35 +276,63 @@ def execute(
     ``work`` returns the stage's JSON summary. Under ``--json`` that summary is
     the only thing on stdout; otherwise the path under ``result_key`` is
     printed on stdout (so shell scripts can chain stages) and the rest of the
-    summary is logged on stderr.
+    summary is logged on stderr. On failure, ``--json`` prints
+    ``{"stage": ..., "error": {"code": N, "message": ...}}`` (a failed task adds its summary).
+    What is a bug and what is not is decided by :func:`vismem.failures.classify`.
     """
+    from vismem.imageio import printable
+
     _setup_logging(verbose, quiet)
-    artefacts.command_line = shlex.join(["vismem", *sys.argv[1:]])
+
+    # stored as text in every artefact: an argument that is not UTF-8 is shown escaped
+    artefacts.command_line = printable(shlex.join(["vismem", *sys.argv[1:]]))
     progress.set_enabled(not (json_out or quiet))
+    stage = _stage_name()
+    # a file-size limit (ulimit -f) kills the process by default; ignored, the write fails
+    # with EFBIG and is reported like a full disk. Restored afterwards: a caller running
+    # commands in-process (tests, notebooks) keeps its own handlers
+    previous = {}
+    if threading.current_thread() is threading.main_thread():
+        for signum, handler in ((signal.SIGXFSZ, signal.SIG_IGN), (signal.SIGTERM, _on_sigterm)):
+            previous[signum] = signal.signal(signum, handler)
     try:
+        _run_stage(work, stage, json_out, debug, result_key)
+    finally:
+        for signum, handler in previous.items():
+            signal.signal(signum, handler)
+
+
+def _run_stage(work, stage: str, json_out: bool, debug: bool, result_key: str | None) -> None:
+    from vismem.failures import classify
+
+    def fail(code: int, message: str, extra: dict | None = None) -> None:
+        typer.echo(_paragraph("error: " if code != 3 else "internal error: ", message), err=True)
+        if json_out:
+            error = {"code": code, "message": " ".join(message.split())[:MAX_MESSAGE]}
+            typer.echo(json.dumps({**(extra or {}), "stage": stage, "error": error}))
+
+    try:
+        _check_finite_options()
         summary = work()
-    except VismemError as e:
-        typer.echo(_paragraph("error: ", str(e)), err=True)
-        if json_out and isinstance(e, TaskFailed):
-            typer.echo(json.dumps({**e.summary, "error": str(e)}))
-        if debug:
-            raise
-        raise typer.Exit(e.exit_code) from None
     except KeyboardInterrupt:
         typer.echo("interrupted: nothing half-written was left behind.", err=True)
         raise typer.Exit(130) from None
-    except Exception as e:  # a bug, not bad input: say so instead of hiding it
+    except Terminated:
+        typer.echo("terminated: nothing half-written was left behind.", err=True)
+        raise typer.Exit(143) from None
+    except Exception as e:
+        known = classify(e)
         if debug:
             raise
-        typer.echo(
-            _paragraph(
-                "internal error: ",
-                f"{type(e).__name__}: {e}. This is a bug in vismem; rerun with --debug "
-                "for the traceback and report it.",
-            ),
-            err=True,
-        )
-        raise typer.Exit(3) from None
+        if known is None:  # a bug, not bad input: say so instead of hiding it
+            fail(
+                3,
+                f"{type(e).__name__}: {e}. This is a bug in vismem; rerun with --debug for the "
+                "traceback and report it.",
+            )
+            raise typer.Exit(3) from None
+        fail(known.exit_code, str(known), getattr(known, "summary", None))
+        raise typer.Exit(known.exit_code) from None
     if json_out:
         typer.echo(json.dumps(summary))
         return

@@ -58,4 +58,19 @@ def _root(
 
 
 def main() -> None:
-    app()
+    import sys
+
+    try:
+        app()
+    except SystemExit as e:
+        # a usage error found by the option parser (a missing option, a bad value) exits from
+        # inside click's handler: under --json, print the failure object there too
+        usage = e.__context__
+        if "--json" in sys.argv[1:] and e.code == 2 and hasattr(usage, "format_message"):
+            import json
+
+            ctx = getattr(usage, "ctx", None)
+            stage = getattr(ctx, "info_name", None) or "vismem"
+            message = " ".join(str(usage.format_message()).split())
+            print(json.dumps({"stage": stage, "error": {"code": 2, "message": message}}))
+        raise

@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from vismem.artefacts import open_artefact, read_attrs
+from vismem.artefacts import check_inputs, open_artefact, read_attrs
 from vismem.errors import ArtefactError
 from vismem.log import logger
 from vismem.path import ImagePath
@@ -155,12 +155,14 @@ def load_task(ws: Workspace, task: str, *, require_proposed: bool = True) -> Tas
     for m in METHODS:
         rf = ws.run(task, m)
         if rf.exists():
+            check_inputs(rf, "vismem.run", {"path": file})
             data.runs[m] = read_run(rf)
             data.run_files[m] = rf
     folder = ws.root / "runs" / task
     if folder.is_dir():  # methods beyond the three known ones are shown too
         for rf in sorted(folder.glob("*.h5")):
             if rf.stem not in data.runs and not rf.name.startswith("."):
+                check_inputs(rf, "vismem.run", {"path": file})
                 data.runs[rf.stem] = read_run(rf)
                 data.run_files[rf.stem] = rf
     if require_proposed and PROPOSED not in data.runs:

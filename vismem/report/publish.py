@@ -10,6 +10,7 @@ import shutil
 from collections.abc import Iterator
 from pathlib import Path
 
+from vismem import killpoints
 from vismem.errors import BadInput
 
 MARKER = ".vismem-report"
@@ -61,6 +62,7 @@ def building(out: Path) -> Iterator[Path]:
     try:
         yield tmp
         (tmp / MARKER).write_text("vismem report: this whole folder is replaced by the next one\n")
+        killpoints.reached("before-rename")
         _publish(tmp, out)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)

@@ -180,6 +180,7 @@ def run_closed_loop(
     w_T_c_initial: np.ndarray | None = None,
     controller=None,
     progress=None,
+    image_fault=None,
 ) -> RunResult:
     """Servo ``robot`` along ``path``; see the module docstring.
 
@@ -200,6 +201,9 @@ def run_closed_loop(
         Any object with ``step(image) -> StepOutput`` and ``method`` (e.g. a baseline).
     progress
         Optional callable ``progress(step_index, StepOutput)``.
+    image_fault
+        Optional callable ``image_fault(image, t_s) -> image`` applied to each live image
+        before the controller sees it (:mod:`vismem.sim.faults`).
     """
     cfg = loop_cfg or LoopConfig()
     rng = rng if rng is not None else np.random.default_rng(cfg.seed)
@@ -255,7 +259,7 @@ def run_closed_loop(
         cv2.setNumThreads(cfg.opencv_threads)
     try:
         poses, converged, reason = _loop(
-            controller, robot, renderer, cfg, rng, rows, result, progress
+            controller, robot, renderer, cfg, rng, rows, result, progress, image_fault
         )
     finally:
         cv2.setNumThreads(threads)
@@ -266,7 +270,7 @@ def run_closed_loop(
     return result
 
 
-def _loop(controller, robot, renderer, cfg: LoopConfig, rng, rows, result, progress):
+def _loop(controller, robot, renderer, cfg: LoopConfig, rng, rows, result, progress, image_fault):
     noise = np.empty(renderer.size[::-1], np.int16) if cfg.image_noise_sigma_grey > 0 else None
     w_max = math.radians(cfg.max_angular_velocity_deg_s)
     f_px = float(np.mean(np.diag(renderer.K)[:2]))
@@ -285,6 +289,8 @@ def _loop(controller, robot, renderer, cfg: LoopConfig, rng, rows, result, progr
             cv2.randn(noise, 0.0, cfg.image_noise_sigma_grey)
             img = cv2.add(img, noise, dtype=cv2.CV_8U)
         _occlude(img, t, cfg)
+        if image_fault is not None:
+            img = image_fault(img, t)
         t1 = time.perf_counter()
         out = controller.step(img)
         t2 = time.perf_counter()

@@ -31,6 +31,7 @@ import contextlib
 import importlib.metadata
 import importlib.util
 import math
+import os
 import re
 import sys
 import tempfile
@@ -464,11 +465,27 @@ class UR5Robot:
             self.close()
 
 
+def _import_pybullet():
+    """pybullet, imported without the build-time banner its C code prints on stderr (noise
+    under -q and in every log)."""
+    if "pybullet" not in sys.modules:
+        sys.stderr.flush()
+        saved = os.dup(2)
+        try:
+            with open(os.devnull, "w") as null:
+                os.dup2(null.fileno(), 2)
+                import pybullet  # noqa: F401
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+    return sys.modules["pybullet"]
+
+
 class _BulletArm:
     """The arm in a pybullet DIRECT world: kinematic state, self-collision, table."""
 
     def __init__(self, urdf: Path, w_T_base: np.ndarray, joint_names: list[str], cfg: RobotConfig):
-        import pybullet as p
+        p = _import_pybullet()
 
         self.p = p
         self.cfg = cfg

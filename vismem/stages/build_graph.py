@@ -38,7 +38,7 @@ from typing import Literal
 import numpy as np
 import yaml
 
-from vismem import __version__, graph_checks
+from vismem import __version__, graph_checks, killpoints
 from vismem.artefacts import (
     check_writable,
     file_sha256,
@@ -49,6 +49,7 @@ from vismem.artefacts import (
     write_str_list,
 )
 from vismem.errors import BadInput
+from vismem.lock import locks_workspace
 from vismem.log import logger
 from vismem.options import option
 from vismem.progress import bar
@@ -270,6 +271,16 @@ def _extract_task(args):
     return _extract_image_task((name, image, fcfg))
 
 
+def max_jobs() -> int:
+    """The most worker processes build-graph starts: the cores this process may use (at least
+    2, so that a one-core machine can still check that jobs do not change the result)."""
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except AttributeError:  # not Linux
+        cores = os.cpu_count() or 1
+    return max(2, cores)
+
+
 def _extract_image_task(args):
     """(name, pixels, features config): the task that carries its image (a cluster)."""
     from vismem.features import extract
@@ -411,10 +422,16 @@ class _Checkpoint:
         }
         final = self.folder / f"chunk_{self._next:06d}.npz"
         tmp = self.folder / f".chunk_{self._next:06d}.tmp.npz"
-        np.savez(tmp, **arrays)
-        os.replace(tmp, final)
+        try:
+            np.savez(tmp, **arrays)
+            os.replace(tmp, final)
+        except BaseException:
+            with contextlib.suppress(OSError):
+                tmp.unlink()
+            raise
         self._next += 1
         self._pending = []
+        killpoints.reached("checkpoint-chunk")
 
     def remove(self) -> None:
         shutil.rmtree(self.folder, ignore_errors=True)
@@ -431,16 +448,19 @@ def _ingest(ws: Workspace, images_dir: Path, **kwargs) -> None:
     if ws.base.exists():
         with open_artefact(ws.base, "vismem.base") as f:
             record = yaml.safe_load(str(f.attrs.get("config_yaml", ""))) or {}
-        made_from = record.get("images_dir") if isinstance(record, dict) else None
-        same = made_from is not None and Path(made_from).resolve() == images_dir.resolve()
-        if not same:
-            raise BadInput(
-                f"{ws.base} already exists and was not made from {images_dir}. Drop --images to "
-                "build the graph of that base, or choose another workspace (or rerun "
-                "`vismem capture-base --images DIR --overwrite`)."
-            )
-        logger.info("%s already holds the images of %s: reused", ws.base, images_dir)
-        return
+        made_from = record.get("images_sha256") if isinstance(record, dict) else None
+        if not images_dir.is_dir():
+            raise BadInput(f"{images_dir}: not a folder. --images expects a folder of images.")
+        if made_from is not None and made_from == capture_base.folder_digest(images_dir):
+            logger.info("%s already holds the images of %s: reused", ws.base, images_dir)
+            return
+        # even with --overwrite, which replaces build-graph's own outputs, not the base
+        raise BadInput(
+            f"{ws.base} already exists and was not made from the images now in {images_dir} "
+            "(another folder, or files added, removed or changed since). Rerun `vismem "
+            f"capture-base -w {ws.root} --images {images_dir} --overwrite` first, drop --images "
+            "to build the graph of that base, or choose another workspace."
+        )
     capture_base.run_folder(ws.root, images_dir, **kwargs)
 
 
@@ -466,6 +486,7 @@ def _graph_config_yaml(config) -> str:
     return yaml.safe_dump(plain, sort_keys=False, default_flow_style=None)
 
 
+@locks_workspace
 def run(
     config,
     workspace: Path,
@@ -497,6 +518,11 @@ def run(
         )
     g: GraphConfig = config.graph
     jobs = g.jobs
+    if jobs > max_jobs() and not g.scheduler:
+        raise BadInput(
+            f"--jobs {jobs} (graph.jobs): at most {max_jobs()}, the number of cores this process "
+            "may use; more processes only compete for them and each holds the features in memory."
+        )
     executor = make_executor(g.executor, jobs, g.scheduler or None)
     try:
         executor.start()  # the workers start up while the base is read

@@ -9,6 +9,7 @@ read from a user's folder of images.
 from __future__ import annotations
 
 import math
+import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -19,9 +20,16 @@ from vismem.artefacts import check_writable, write_artefact
 from vismem.base import ImageBase, write_base
 from vismem.config import Config
 from vismem.errors import BadInput
-from vismem.imageio import IMAGE_SUFFIXES, read_image
+from vismem.imageio import (
+    IMAGE_SUFFIXES,
+    ImageUndecodable,
+    ImageUnreadable,
+    printable,
+    read_image,
+)
+from vismem.lock import locks_workspace
 from vismem.log import logger
-from vismem.options import option
+from vismem.options import option, shown
 from vismem.progress import progress
 from vismem.sim.views import ViewSpec
 from vismem.workspace import Workspace
@@ -156,6 +164,7 @@ def render_views(config: Config, views: list[tuple[str, np.ndarray]], seed: int)
     )
 
 
+@locks_workspace
 def run_simulated(config: Config, workspace: Path, *, overwrite: bool = False) -> Path:
     """Render the simulated base of ``config`` into ``workspace/base.h5``."""
     out = Workspace(workspace).base
@@ -179,25 +188,26 @@ def run_simulated(config: Config, workspace: Path, *, overwrite: bool = False) -
 
 def read_intrinsics_file(path: Path) -> dict:
     """Parse ``--intrinsics``: fx, fy, cx, cy (pixels), optionally per image under ``images:``."""
+    from vismem.yamlio import load_yaml
+
     path = Path(path)
-    try:
-        data = yaml.safe_load(path.read_text())
-    except (OSError, yaml.YAMLError) as e:
-        raise BadInput(f"{path}: cannot read the intrinsics file ({e}).") from None
+    data = load_yaml(path, "intrinsics file")
 
     def parse(entry, where):
         if not isinstance(entry, dict):
             raise BadInput(f"{path}: {where}: expected a mapping with fx, fy, cx, cy (pixels).")
         missing = [k for k in ("fx", "fy", "cx", "cy") if k not in entry]
-        unknown = sorted(set(entry) - {"fx", "fy", "cx", "cy"})
+        unknown = sorted(str(k) for k in entry if k not in ("fx", "fy", "cx", "cy"))
         if missing or unknown:
             what = f"missing {', '.join(missing)}" if missing else f"unknown key {unknown[0]}"
             raise BadInput(f"{path}: {where}: {what}; expected fx, fy, cx, cy in pixels.")
         vals = {}
         for k in ("fx", "fy", "cx", "cy"):
             v = entry[k]
-            if isinstance(v, bool) or not isinstance(v, int | float):
-                raise BadInput(f"{path}: {where}.{k}: expected a number of pixels, got {v!r}.")
+            if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+                raise BadInput(
+                    f"{path}: {where}.{k}: expected a finite number of pixels, got {shown(v)}."
+                )
             vals[k] = float(v)
         if vals["fx"] <= 0 or vals["fy"] <= 0:
             raise BadInput(f"{path}: {where}: fx and fy must be positive.")
@@ -205,11 +215,34 @@ def read_intrinsics_file(path: Path) -> dict:
 
     if not isinstance(data, dict):
         raise BadInput(f"{path}: expected a mapping with fx, fy, cx, cy (pixels).")
-    per_image = data.pop("images", None) if isinstance(data, dict) else None
+    per_image = data.pop("images", None)
+    if per_image is not None and not isinstance(per_image, dict):
+        raise BadInput(f"{path}: images: expected a mapping of image name to fx, fy, cx, cy.")
     result = {"default": parse(data, "top level") if data else None, "images": {}}
     for stem, entry in (per_image or {}).items():
         result["images"][str(stem)] = parse(entry, f"images.{stem}")
+    result["source"] = path
     return result
+
+
+def intrinsics_for(K_file: dict, stem: str, width: int, height: int) -> np.ndarray:
+    """The K of image ``stem`` (width × height) from a parsed intrinsics file, checked against
+    the image: a principal point outside it is a mistyped file, not a camera."""
+    path = K_file["source"]
+    K = K_file["images"].get(stem, K_file["default"])
+    where = f"images.{stem}" if stem in K_file["images"] else "top level"
+    if K is None:
+        raise BadInput(
+            f"{path}: no intrinsics for image {stem!r}; add it under images: or give top-level "
+            "fx, fy, cx, cy."
+        )
+    cx, cy = K[0, 2], K[1, 2]
+    if not (0 <= cx <= width and 0 <= cy <= height):
+        raise BadInput(
+            f"{path}: {where}: principal point ({cx:g}, {cy:g}) is outside image {stem!r} of "
+            f"{width}x{height} pixels; cx, cy are pixel coordinates (about half the size)."
+        )
+    return K
 
 
 def K_from_fov(width: int, height: int, fov_deg: float) -> np.ndarray:
@@ -229,14 +262,14 @@ def ingest_folder(
     images_dir = Path(images_dir)
     if not images_dir.is_dir():
         raise BadInput(f"{images_dir}: not a folder. --images expects a folder of images.")
-    files = sorted(p for p in images_dir.iterdir() if p.is_file() and not p.name.startswith("."))
+    files = sorted(p for p in images_dir.iterdir() if not p.name.startswith(".") and p.is_file())
     if not files:
         raise BadInput(f"{images_dir}: the folder is empty; expected image files ({_suffixes()}).")
     stems: dict[str, Path] = {}
     candidates = []
     for p in files:
         if p.suffix.lower() not in IMAGE_SUFFIXES:
-            logger.warning("%s: not an image file (by its ending), skipped", p)
+            logger.warning("%s: not an image file (by its ending), skipped", printable(p))
             continue
         if p.stem in stems:
             raise BadInput(
@@ -250,6 +283,13 @@ def ingest_folder(
             f"{images_dir}: no image file in the folder; expected files ending in {_suffixes()}."
         )
     K_file = read_intrinsics_file(intrinsics) if intrinsics else None
+    if K_file is not None:
+        unknown = sorted(set(K_file["images"]) - set(stems))
+        if unknown:
+            raise BadInput(
+                f"{intrinsics}: images.{unknown[0]}: no image {unknown[0]!r} in {images_dir} "
+                "(names are file stems). Fix the name or remove the entry."
+            )
     if K_file is None and fov_deg is None:
         fov_deg = 60.0
         logger.warning(
@@ -260,20 +300,15 @@ def ingest_folder(
     for p in progress(candidates, desc="read images"):
         try:
             image = read_image(p)
-        except BadInput:
+        except (ImageUnreadable, ImageUndecodable) as e:
             if not skip_bad:
-                raise
-            logger.warning("%s: cannot be decoded, skipped (--skip-bad)", p)
-            skipped.append(p.name)
+                raise type(e)(f"{e} Remove it, or pass --skip-bad to skip such images.") from None
+            logger.warning("%s Skipped (--skip-bad).", e)
+            skipped.append(printable(p.name))
             continue
         h, w = image.shape[:2]
         if K_file is not None:
-            K = K_file["images"].get(p.stem, K_file["default"])
-            if K is None:
-                raise BadInput(
-                    f"{intrinsics}: no intrinsics for image {p.stem!r}; add it under images: "
-                    "or give top-level fx, fy, cx, cy."
-                )
+            K = intrinsics_for(K_file, p.stem, w, h)
         else:
             K = K_from_fov(w, h, fov_deg)
         images[p.stem], Ks[p.stem] = image, K
@@ -283,10 +318,31 @@ def ingest_folder(
     return ImageBase(names=names, images=images, K=Ks, kind="folder", skipped=skipped)
 
 
+def folder_digest(images_dir: Path) -> str:
+    """sha256 over the (name, size, sha256) of every visible file of ``images_dir``: what
+    tells whether a base is still the folder it was made from (its path alone does not)."""
+    import hashlib
+
+    from vismem.artefacts import file_sha256
+
+    h = hashlib.sha256()
+    for p in sorted(Path(images_dir).iterdir()):
+        if p.name.startswith(".") or not p.is_file():
+            continue
+        try:
+            content = file_sha256(p)
+        except OSError:  # skipped under --skip-bad; its name and size still count
+            content = "unreadable"
+        h.update(os.fsencode(p.name) + b"\0")
+        h.update(f"{p.stat().st_size}:{content}\n".encode())
+    return h.hexdigest()
+
+
 def _suffixes() -> str:
     return ", ".join(IMAGE_SUFFIXES)
 
 
+@locks_workspace
 def run_folder(
     workspace: Path,
     images_dir: Path,
@@ -303,6 +359,7 @@ def run_folder(
     record = yaml.safe_dump(
         {
             "images_dir": str(images_dir),
+            "images_sha256": folder_digest(images_dir),
             "intrinsics": str(intrinsics) if intrinsics else None,
             "fov_deg": fov_deg,
             "skip_bad": skip_bad,

@@ -18,6 +18,7 @@ import numpy as np
 import yaml
 
 from vismem.artefacts import (
+    check_inputs,
     check_writable,
     open_artefact,
     read_str_list,
@@ -26,6 +27,7 @@ from vismem.artefacts import (
 )
 from vismem.errors import BadInput
 from vismem.features import FeatureConfig, FeatureReader, descriptor_shape, extract
+from vismem.lock import locks_workspace
 from vismem.log import logger
 from vismem.options import from_mapping, to_plain
 from vismem.retrieval import IndexConfig, VoteIndex
@@ -53,10 +55,12 @@ class RetrievalIndex:
         return [(self.names[i], v) for i, v in self.votes.query(feats.descriptors, k, top)]
 
 
+@locks_workspace
 def run(config, workspace: Path, *, overwrite: bool = False) -> Path:
     """Build ``workspace/index.h5`` from ``features.h5``; returns its path."""
     ws = Workspace(workspace)
     check_writable(ws.index, overwrite)
+    check_inputs(ws.features, "vismem.features", {"base": ws.base})
     cfg: IndexConfig = config.index
     index, names, fcfg = _vote_index(ws.features, cfg)
     config_yaml = yaml.safe_dump(

@@ -21,10 +21,11 @@ import networkx as nx
 import numpy as np
 import yaml
 
-from vismem.artefacts import check_writable, open_artefact, write_artefact
+from vismem.artefacts import check_inputs, check_writable, open_artefact, write_artefact
 from vismem.config import Config, config_from_yaml
 from vismem.errors import BadInput, ConfigError, TaskFailed
 from vismem.geometry import apply_homography, euclidean_from_pixel, refine_homography
+from vismem.lock import claim, locks_workspace
 from vismem.log import logger
 from vismem.options import from_mapping, option
 from vismem.path import ImagePath, PathImage, PathPair
@@ -77,6 +78,8 @@ class PlanConfig:
             try:
                 index, angle = item.split(":")
                 out[int(index)] = float(angle)
+                if not math.isfinite(out[int(index)]):
+                    raise ValueError(angle)
             except ValueError:
                 raise ConfigError(
                     f"{where}[{k}]: expected 'INDEX:DEGREES' such as '1:180', got {item!r}."
@@ -125,6 +128,7 @@ def simulated_requests(config: Config, base_scene_yaml: str) -> tuple[RequestIma
             "simulated scene to render the task in: pass --initial IMG --desired IMG instead."
         )
     world = config_from_yaml(base_scene_yaml)
+    config.check_same_world(world, Path("base.h5"))
     renderer = Renderer(Scene.from_config(world.scene), world.camera)
     rng = np.random.default_rng(config.plan.seed + 7919)
     out = []
@@ -140,15 +144,12 @@ def file_request(
     label: str, path: Path, intrinsics: Path | None, fov_deg: float | None
 ) -> RequestImage:
     from vismem.imageio import read_image, to_grey_u8
-    from vismem.stages.capture_base import K_from_fov, read_intrinsics_file
+    from vismem.stages.capture_base import K_from_fov, intrinsics_for, read_intrinsics_file
 
     image = to_grey_u8(read_image(path))
     h, w = image.shape
     if intrinsics is not None:
-        K_file = read_intrinsics_file(intrinsics)
-        K = K_file["images"].get(Path(path).stem, K_file["default"])
-        if K is None:
-            raise BadInput(f"{intrinsics}: no intrinsics for {Path(path).stem!r}.")
+        K = intrinsics_for(read_intrinsics_file(intrinsics), Path(path).stem, w, h)
     else:
         if fov_deg is None:
             logger.warning(
@@ -385,6 +386,7 @@ def _verify(path, names, keypoints, direct_matches, plan: PlanConfig):
     return names[k], names[k + 1], why
 
 
+@locks_workspace(shared=True)
 def run(
     config: Config,
     workspace: Path,
@@ -414,7 +416,10 @@ def run(
         raise BadInput(f"--task {task!r}: expected a plain name for paths/<task>.h5.")
     out = ws.path(task)
     check_writable(out, overwrite)
+    claim(ws.root, out)
 
+    check_inputs(ws.graph, "vismem.graph", {"base": ws.base, "features": ws.features})
+    check_inputs(ws.index, "vismem.index", {"features": ws.features})
     base = read_base(ws.base)
     _, base_features, feature_cfg = read_features(ws.features)
     graph = read_graph(ws.graph)

@@ -18,12 +18,14 @@ import json
 import time
 from pathlib import Path
 
+from vismem.lock import claim, locks_workspace
 from vismem.log import logger
 from vismem.report import loading, metrics, page, provenance, publish
 from vismem.report.figures.build import build_figures
 from vismem.workspace import Workspace
 
 
+@locks_workspace(shared=True)
 def run(
     workspace: Path,
     task: str | None = None,
@@ -38,6 +40,7 @@ def run(
     ws = Workspace(workspace)
     out = Path(out) if out is not None else ws.report
     publish.check_out(out, overwrite)
+    claim(ws.root, out)
     task = loading.resolve_task(ws, task)
     t0 = time.perf_counter()
     td = loading.load_task(ws, task)

@@ -16,9 +16,10 @@ from pathlib import Path
 
 import numpy as np
 
-from vismem.artefacts import check_writable, write_artefact
+from vismem.artefacts import check_inputs, check_writable, write_artefact
 from vismem.config import Config, config_from_yaml
 from vismem.errors import BadInput
+from vismem.lock import claim, locks_workspace
 from vismem.log import logger
 from vismem.progress import bar
 from vismem.workspace import Workspace
@@ -85,6 +86,7 @@ def _json_safe(value):
     return value
 
 
+@locks_workspace(shared=True)
 def run(
     config: Config,
     workspace: Path,
@@ -114,6 +116,8 @@ def run(
     outs = [ws.run(task, m) for m in methods]
     for out in outs:
         check_writable(out, overwrite)
+        claim(ws.root, out)
+    check_inputs(ws.path(task), "vismem.path", {"base": ws.base})
     path, gt, _attrs = read_path(ws.path(task))
     if gt is None:
         raise BadInput(
@@ -121,6 +125,7 @@ def run(
             "(plan-path --config with a task) so the camera can be placed and rendered."
         )
     world = config_from_yaml(read_scene_yaml(ws.base))
+    config.check_same_world(world, ws.base)
     renderer = Renderer(Scene.from_config(world.scene), world.camera)
     K = world.camera.K
     written = []
