@@ -135,6 +135,10 @@ def wrap_tracker(controller, fault: Fault, dt_s: float, seed: int = 0) -> None:
     if fault.kind != "drop_tracks":
         return
     tracker = getattr(controller, "tracker", None)
+    for part in vars(controller).values() if tracker is None else ():
+        tracker = getattr(part, "tracker", None)  # the controller's perception part
+        if tracker is not None:
+            break
     if tracker is None or not hasattr(tracker, "track"):
         raise TypeError(f"{type(controller).__name__} has no tracker to inject the fault into")
     inner = tracker.track
