@@ -553,5 +553,7 @@ class FeatureReader:
         return self
 
     def __exit__(self, *exc):
-        self.close()
+        f, self._f = self._f, None
+        if f is not None:  # closes it; a read error of a damaged file names the file
+            return f.__exit__(*exc)
         return False
