@@ -20,6 +20,7 @@ between ψN's points carried into ψ0 by the path's homographies and by the trut
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import json
 import os
@@ -449,6 +450,11 @@ def main() -> None:
     ap.add_argument("--batch-tasks", type=int, default=10, help="paper-base tasks; 0: skip")
     ap.add_argument("--tiled", type=int, default=100, help="views of the tiled scene; 0: skip")
     ap.add_argument("--out", type=Path, default=ROOT / "docs" / "BENCHMARKS-repeated.md")
+    ap.add_argument(
+        "--keep", type=Path, default=None,
+        help="keep the workspaces in this (new or empty) folder, for analysis; default: a "
+        "temporary folder removed at the end",
+    )  # fmt: skip
     a = ap.parse_args()
     out("# Repeated content: false edges, checked graphs and paths")
     out()
@@ -456,8 +462,14 @@ def main() -> None:
     load = os.getloadavg()[0]
     out(f"`{cmd}`, load at start {load:.1f} on {os.cpu_count()} cores (timings under it).")
     out()
-    with tempfile.TemporaryDirectory() as d:
-        tmp = Path(d)
+    with contextlib.ExitStack() as stack:
+        if a.keep is None:
+            tmp = Path(stack.enter_context(tempfile.TemporaryDirectory()))
+        else:
+            a.keep.mkdir(parents=True, exist_ok=True)
+            if any(a.keep.iterdir()):
+                sys.exit(f"--keep {a.keep}: the folder is not empty (expected a new or empty one)")
+            tmp = a.keep
         for kind in filter(None, a.scenes.split(",")):
             bench_scene(kind, tmp, a.spacing, a.tasks, a.servo_tasks)
         if not a.skip_real:
