@@ -221,6 +221,7 @@ def plan_tasks(ws_by_setting: dict[str, Path], cfg, tasks, servo_n: int) -> None
                     )
                     entry["servo"] = bool(rec.summary["converged"])
                     entry["servo_mm"] = float(rec.summary["final_error_mm"])
+                    entry["servo_deg"] = float(rec.summary["final_error_deg"])
                 row[key] = entry
         rows.append(row)
     keys = [k for k in rows[0] if k != "task"] if rows else []
@@ -237,7 +238,11 @@ def plan_tasks(ws_by_setting: dict[str, Path], cfg, tasks, servo_n: int) -> None
             if e.get("removed"):
                 c += f" [{e['removed']}]"
             if "servo" in e:
-                c += f", servo {'ok' if e['servo'] else 'FAIL'} ({e['servo_mm']:.1f} mm)"
+                # success as benchmarks/batch_servo.py counts it: converged within 1 mm and
+                # 0.1° of the desired pose (a servo can converge in the image onto a copy)
+                tight = e["servo"] and e["servo_mm"] <= 1.0 and e["servo_deg"] <= 0.1
+                verdict = "ok" if tight else "converged off the goal" if e["servo"] else "FAIL"
+                c += f", servo {verdict} ({e['servo_mm']:.1f} mm, {e['servo_deg']:.2f}°)"
             cells.append(c)
         out(f"| {r['task']} | " + " | ".join(cells) + " |")
     out()

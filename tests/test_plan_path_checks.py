@@ -96,3 +96,95 @@ def test_paper_path_passes_its_check_unchanged(paper_workspace):
     _, _, attrs = read_path(Workspace(paper_workspace).path("paper"))
     assert attrs["edges_removed"] == []
     assert attrs["composition_error_px"]["median"] <= 2.0
+
+
+def _refute_pair(ws, a: str, b: str, reason: str) -> None:
+    """Take the edge a – b out of the graph and record its pair as rejected for ``reason``."""
+    with h5py.File(Workspace(ws).graph, "r+") as f:
+        names = [n.decode() if isinstance(n, bytes) else str(n) for n in f["nodes"]["names"][()]]
+        ia, ib = sorted((names.index(a), names.index(b)))
+        e = f["edges"]
+        k = int(np.flatnonzero((e["i"][()] == ia) & (e["j"][()] == ib))[0])
+        off = e["match_offsets"][()]
+        n_k = off[k + 1] - off[k]
+        new = {
+            name: np.delete(e[name][()], k, axis=0)
+            for name in ("i", "j", "inliers", "weight", "i_G_j", "i_H_j")
+        }
+        new["match_idx"] = np.delete(e["match_idx"][()], np.arange(off[k], off[k + 1]), axis=0)
+        new["match_offsets"] = np.r_[off[: k + 1], off[k + 2 :] - n_k]
+        for name, v in new.items():
+            del e[name]
+            e.create_dataset(name, data=v)
+        p = f["pairs"]
+        r = int(np.flatnonzero((p["i"][()] == ia) & (p["j"][()] == ib))[0])
+        p["accepted"][r] = False
+        reasons = [x.decode() if isinstance(x, bytes) else str(x) for x in p["reason"][()]]
+        reasons[r] = reason
+        dt = p["reason"].dtype
+        del p["reason"]
+        p.create_dataset("reason", data=np.array(reasons, dtype=dt))
+
+
+def test_plan_path_ignores_direct_matches_through_repeated_content(
+    paper_workspace, tmp_path, monkeypatch
+):
+    """Two path images that match only through a repeated photo (their direct relation
+    150 px off the truth) are no evidence against the path: a pair build-graph's checks
+    rejected is not matched again, and a fresh match that fails the conflicting-observation
+    rule is set aside; the true path is written as it was. Control: with that rule off the
+    same match blames a true edge."""
+    import vismem.matching as matching
+
+    path0, _, _ = read_path(Workspace(paper_workspace).path("paper"))
+    names0 = [im.name for im in path0.images]
+    a, c = names0[1], names0[3]  # a span of the path (not consecutive), a graph edge
+    names, feats, _ = read_features(Workspace(paper_workspace).features)
+    ka, kc = feats[a].keypoints_uv, feats[c].keypoints_uv
+    shifted = kc + [150.0, 0.0]
+    d = np.linalg.norm(shifted[:, None, :] - ka[None, :, :], axis=2)
+    near = d.argmin(axis=1)
+    ok = np.flatnonzero(d[np.arange(len(kc)), near] < 3.0)
+    _, first = np.unique(near[ok], return_index=True)
+    false_ac = np.column_stack([near[ok][first], ok[first]]).astype(np.int64)
+    # a small photo seen twice: its matches gather in one patch, too small for the overlap
+    # check to measure its own agreement (the prior reference applies)
+    centre = np.median(ka[false_ac[:, 0]], axis=0)
+    false_ac = false_ac[np.abs(ka[false_ac[:, 0]] - centre).max(axis=1) < 30]
+    assert len(false_ac) >= 8
+    real = matching.match_pair
+
+    def same(f, k):
+        return f.keypoints_uv.shape == k.shape and np.array_equal(f.keypoints_uv, k)
+
+    def repeated(fa, fb, size_a, size_b, cfg, seed=0, **kw):
+        if same(fa, ka) and same(fb, kc):
+            return matching.PairMatch(None, false_ac, len(false_ac), True, "accepted")
+        if same(fa, kc) and same(fb, ka):
+            return matching.PairMatch(None, false_ac[:, ::-1], len(false_ac), True, "accepted")
+        return real(fa, fb, size_a, size_b, cfg, seed, **kw)
+
+    monkeypatch.setattr(matching, "match_pair", repeated)
+
+    def plan(ws):
+        r = runner.invoke(
+            app, ["plan-path", "-w", str(ws), "--config", str(PAPER_CONFIG), "--task", "t",
+                  "--json", "--overwrite"],
+        )  # fmt: skip
+        assert r.exit_code == 0, r.output
+        return json.loads(r.stdout)
+
+    for reason in ("conflicting observations", "too few inliers"):
+        ws = tmp_path / reason.replace(" ", "_")
+        shutil.copytree(paper_workspace, ws)
+        _refute_pair(ws, a, c, reason)
+        s = plan(ws)
+        assert s["edges_removed"] == [] and s["path"] == names0, reason
+    # control: the graph built without the conflicting-observation rule takes the match at
+    # its word and removes a true edge of the path
+    with h5py.File(Workspace(ws).graph, "r+") as f:
+        cfg = str(f.attrs["config_yaml"])
+        assert "conflicting: true" in cfg
+        f.attrs["config_yaml"] = cfg.replace("conflicting: true", "conflicting: false")
+    s = plan(ws)
+    assert s["edges_removed"] and s["path"] != names0

@@ -21,6 +21,16 @@ from vismem.path import ImagePath
 from vismem.sim.camera import clip_convex, polygon_area
 
 
+class _Unknown:
+    def __repr__(self) -> str:
+        return "UNKNOWN"
+
+
+#: what ``correspondences`` returns for two images that match only through repeated content
+#: (build-graph's checks refuted their relation): no evidence for or against the path
+UNKNOWN = _Unknown()
+
+
 @dataclass
 class Span:
     """One tested pair of non-consecutive path images a < b."""
@@ -75,7 +85,8 @@ def inconsistent_edge(
     """Test the path's non-consecutive overlapping pairs and blame one edge, if any.
 
     ``correspondences(a, b)`` returns (uv_a, uv_b), matched pixels of ψa and ψb from the
-    images themselves, or None when they do not match. ``keypoints(k)``: every interest
+    images themselves, None when they do not match, or :data:`UNKNOWN` when they match only
+    through repeated content (the span is not tested). ``keypoints(k)``: every interest
     point of ψk; with it, two images that do not match although each has ``min_keypoints``
     in the overlap the path predicts are an inconsistent span (error ∞).
     """
@@ -88,6 +99,8 @@ def inconsistent_edge(
             if len(poly) < 3 or polygon_area(poly) < min_overlap * wa * ha:
                 continue
             corr = correspondences(a, b)
+            if corr is UNKNOWN:
+                continue
             if corr is None and keypoints is not None:
                 in_a = _inside_convex(poly, keypoints(a)).sum()
                 in_b = _inside_convex(poly, apply_homography(path.i_G_k(a, b), keypoints(b))).sum()

@@ -353,12 +353,12 @@ def _no_path_message(G: nx.Graph, init_links: list, des_links: list) -> str:
 
 def _verify(path, names, keypoints, direct_matches, plan: PlanConfig):
     """(a, b, why) of the path edge to remove, or None when the path is consistent."""
-    from vismem.path_checks import inconsistent_edge
+    from vismem.path_checks import UNKNOWN, inconsistent_edge
 
     def correspondences(a: int, b: int):
         m = direct_matches(names[a], names[b])
-        if m is None:
-            return None
+        if m is None or m is UNKNOWN:
+            return m
         return keypoints(names[a])[m[:, 0]], keypoints(names[b])[m[:, 1]]
 
     verdict = inconsistent_edge(
@@ -401,7 +401,14 @@ def run(
     """Plan the image path of a task into ``workspace/paths/<task>.h5`` and return its path."""
     from vismem.base import read_base
     from vismem.features import extract, read_features
+    from vismem.graph_checks import (
+        REASON_CONFLICTING,
+        REASON_LOOPS,
+        GraphChecksConfig,
+        overlap_agreement,
+    )
     from vismem.matching import MatchConfig, match_pair
+    from vismem.path_checks import UNKNOWN
     from vismem.stages.build_graph import read_graph
     from vismem.stages.index import open_index
 
@@ -494,23 +501,56 @@ def run(
     reqs = {"initial": req_init, "desired": req_des}
 
     matched_now: dict[tuple[str, str], np.ndarray | None] = {}
+    # build-graph's checks, as it ran them: a pair they rejected matched through repeated
+    # content, so its matches say nothing about the path (neither for nor against it)
+    checks_cfg = from_mapping(GraphChecksConfig, stored.get("graph_checks", {}), "graph_checks")
+    refuted = {
+        (int(min(i, j)), int(max(i, j)))
+        for i, j, ok, why in zip(
+            graph.pairs["i"], graph.pairs["j"], graph.pairs["accepted"], graph.pairs["reason"],
+            strict=True,
+        )
+        if not ok and why in (REASON_CONFLICTING, REASON_LOOPS)
+    }  # fmt: skip
 
-    def direct_matches(a: str, b: str) -> np.ndarray | None:
-        """The two images' own inlier matches: stored, or matched now under the edge rule;
-        none for an edge removed as inconsistent (its matches are what was wrong)."""
+    def grey(name: str) -> np.ndarray:
+        return reqs[name].image if name in reqs else base.grey(name)
+
+    def conflicting(a: str, b: str, m: np.ndarray) -> bool:
+        """build-graph's conflicting-observation rule on a match it never checked."""
+        if not checks_cfg.conflicting or len(m) < 4:
+            return False
+        uv_a, uv_b = keypoints(a)[m[:, 0]], keypoints(b)[m[:, 1]]
+        G_ab, _ = refine_pair(uv_a, uv_b)
+        return overlap_agreement(grey(a), grey(b), G_ab, uv_a, checks_cfg).conflicting(checks_cfg)
+
+    def direct_matches(a: str, b: str):
+        """The two images' own inlier matches: a graph edge's, or a request link's or a
+        match made now under the edge rule that passes build-graph's conflicting-observation
+        rule; None when they do not match (or for an edge removed as inconsistent: its
+        matches are what was wrong); UNKNOWN when they match only through repeated
+        content (build-graph's checks rejected the pair, or the rule rejects the match)."""
         if {a, b} in [set(r[:2]) for r in removed]:
             return None
-        m = stored_matches(a, b)
-        if m is not None:
-            return m
         if (a, b) in matched_now:
             return matched_now[(a, b)]
-        fa = req_features[a] if a in req_features else base_features[a]
-        fb = req_features[b] if b in req_features else base_features[b]
-        size = {n: reqs[n].image.shape[::-1] if n in reqs else base.size(n) for n in (a, b)}
-        pm = match_pair(fa, fb, size[a], size[b], match_cfg, seed=config.plan.seed)
-        matched_now[(a, b)] = pm.inliers_idx if pm.accepted else None
-        return matched_now[(a, b)]
+        m = stored_matches(a, b)
+        if a not in reqs and b not in reqs:
+            i, j = graph.names.index(a), graph.names.index(b)
+            if m is not None:
+                return m  # a graph edge: build-graph's checks passed it
+            if (min(i, j), max(i, j)) in refuted:
+                return UNKNOWN
+        if m is None:
+            fa = req_features[a] if a in req_features else base_features[a]
+            fb = req_features[b] if b in req_features else base_features[b]
+            size = {n: reqs[n].image.shape[::-1] if n in reqs else base.size(n) for n in (a, b)}
+            pm = match_pair(fa, fb, size[a], size[b], match_cfg, seed=config.plan.seed)
+            m = pm.inliers_idx if pm.accepted else None
+        if m is not None and conflicting(a, b, m):
+            m = UNKNOWN
+        matched_now[(a, b)] = m
+        return m
 
     removed: list[list] = []
     while True:
