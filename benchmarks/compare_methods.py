@@ -42,20 +42,15 @@ from pathlib import Path
 
 import numpy as np
 
+from vismem.report.figures.study import study_figures
+from vismem.study.analysis import BATCH_TITLES, DEFAULT_N, Design, study_profile_of
+from vismem.study.rows import write_csv
+
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
 from batch_servo import DrawRules, build_base, machine, plan_task, task_world  # noqa: E402
-from compare_analysis import (  # noqa: E402
-    BATCH_TITLES,
-    DEFAULT_N,
-    Study,
-    analyse,
-    figures,
-    markdown,
-    write_csv,
-    write_section,
-)
+from compare_analysis import Study, analyse, markdown, write_section  # noqa: E402
 from trajectory_measures import (  # noqa: E402
     distance_to_polyline,
     length,
@@ -196,6 +191,17 @@ class RunPlan:
 
     def runs(self) -> list[tuple[Spec, str]]:
         return [x for ph in self.phases() for x in ph]
+
+    def design(self) -> Design:
+        """The plan by label, as the analysis takes it."""
+        return Design(
+            methods=tuple(s.label for s in self.methods),
+            variants=tuple(s.label for s in self.variants),
+            thresholds=tuple(sorted({s.threshold for s in self.sweep})),
+            profiles=self.profiles,
+            study_profile=self.study_profile,
+            sweep_batches=self.sweep_batches,
+        )
 
 
 def configured(cfg, spec: Spec, profile: str, robot: str, seed: int):
@@ -345,8 +351,8 @@ def measure(res, K: np.ndarray, gt: list, views: np.ndarray, dt: float) -> dict:
     }
 
 
-#: what the runs do not depend on: the CLI and the report
-NOT_IN_KEY = ("vismem/cli/", "vismem/report/", "vismem/stages/report.py")
+#: what the runs do not depend on: the CLI, the report and the study's analysis
+NOT_IN_KEY = ("vismem/cli/", "vismem/report/", "vismem/stages/report.py", "vismem/study/")
 
 
 def code_key() -> str:
@@ -550,7 +556,7 @@ def main(argv: list[str] | None = None) -> Study:
         variants=variants,
         sweep=tuple(sweep_specs(thresholds)),
         profiles=profiles,
-        study_profile="equal" if "equal" in profiles else profiles[0],
+        study_profile=study_profile_of(profiles),
         sweep_batches=tuple(b for b in args.sweep_batches.split(",") if b),
     )
     info = machine()
@@ -613,7 +619,7 @@ def _emit(st: Study, args) -> Study:
     else:
         write_section(args.out, text)
         write_csv(args.csv, rows)
-        figures(args.figures, st.sweeps, st.aggs)
+        study_figures(args.figures, st.sweeps, st.aggs)
         _log(f"wrote {args.out}, {args.csv}, {args.figures}/compare_*.png")
     return st
 

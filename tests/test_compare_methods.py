@@ -18,7 +18,9 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
 import compare_methods as cm  # noqa: E402
-from paired_stats import bootstrap_medians, median_ci, paired_ratios  # noqa: E402
+
+from vismem.report.figures.study import study_figures  # noqa: E402
+from vismem.study.stats import bootstrap_medians, median_ci, paired_ratios  # noqa: E402
 
 
 def test_paired_ratios_pair_only_tasks_both_converged():
@@ -215,7 +217,7 @@ def test_analysis_on_rows_with_known_answers(tmp_path):
     }  # fmt: skip
     text = cm.markdown(cm.analyse(rows, plan, info))
     assert "| batch | potential-x | yes | yes | 100 % | 0.941 [0.941, 0.941] vs" in text
-    written = cm.figures(tmp_path, st.sweeps, st.aggs)
+    written = study_figures(tmp_path, st.sweeps, st.aggs)
     assert [p.name for p in written] == ["compare_sweep.png", "compare_ratios.png"]
 
 

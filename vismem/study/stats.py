@@ -1,5 +1,5 @@
 """Paired ratios between methods over a batch of tasks, and the percentile bootstrap of
-their median (``compare_methods.py``).
+their median (experiment A's study: ``make compare`` and ``vismem report --study``).
 
 A paired ratio compares two methods task by task (the same scene, path and start), so that
 the spread between tasks — some tasks are twice as long as others — does not enter the
@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-#: bootstrap resamples and confidence level used by the benchmark
+#: bootstrap resamples and confidence level of the study
 N_BOOT = 4000
 LEVEL = 0.95
 
@@ -37,6 +37,13 @@ class Estimate:
 
 
 NAN_ESTIMATE = Estimate(math.nan, math.nan, math.nan, 0)
+
+
+def format_ci(e: Estimate, nd: int = 3) -> str:
+    """``median [lo, hi]`` with ``nd`` decimals, or "–" when the estimate is not finite."""
+    if not e.finite():
+        return "–"
+    return f"{e.median:.{nd}f} [{e.lo:.{nd}f}, {e.hi:.{nd}f}]"
 
 
 def paired_ratios(values: np.ndarray, reference: np.ndarray, ok: np.ndarray) -> np.ndarray:
