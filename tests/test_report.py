@@ -116,6 +116,7 @@ def test_every_figure_and_link_exists_and_the_html_is_well_formed(built):
         assert (folder / name).stat().st_size > 1000, name
     page = parse(index)
     assert not page.errors and not page.stack, (page.errors, page.stack)
+    assert "study" not in page.ids, "experiment A over the batches needs --study"
     srcs = [v for t, v in page.links if t == "img"]
     assert {Path(s).name for s in srcs} >= set(figure.FIGURES.values())
     for _, link in page.links:

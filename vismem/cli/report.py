@@ -1,5 +1,6 @@
 """Write the report (report/index.html, figures beside it): the paper's Fig. 3-8 regenerated
-from this workspace's artefacts, the methods compared, and what was run. Prints its path."""
+from this workspace's artefacts, the methods compared, and what was run (with --study,
+experiment A over the batches too). Prints its path."""
 
 from __future__ import annotations
 
@@ -38,10 +39,25 @@ def command(
             "path has rotated images and the same image names.",
         ),
     ] = None,
+    study: Annotated[
+        Path | None,
+        typer.Option(
+            "--study",
+            help="The CSV of experiment A's study (make compare writes docs/EXPERIMENT-A.csv): "
+            "adds the section 'Experiment A over the batches', its paired ratios and threshold "
+            "sweeps computed from it by the analysis make compare uses.",
+            dir_okay=False,
+        ),
+    ] = None,
 ) -> dict:
     from vismem.stages import report
 
     index = report.run(
-        common.workspace, task, out, rotated_task=rotated_task, overwrite=common.overwrite
+        common.workspace,
+        task,
+        out,
+        rotated_task=rotated_task,
+        study=study,
+        overwrite=common.overwrite,
     )
     return report.summary(index)

@@ -12,6 +12,7 @@ from vismem.report.figures.figure import Figure
 from vismem.report.loading import TaskData
 from vismem.report.results import esc as _e
 from vismem.report.results import experiment_a, experiment_b, failures, metrics_table
+from vismem.report.study import Study, section
 
 CSS = """
 body{font-family:system-ui,-apple-system,Segoe UI,Helvetica,Arial,sans-serif;margin:0;
@@ -75,11 +76,13 @@ def render_html(
     prov: list[dict],
     env: dict,
     extra_files: list[Path],
+    study: Study | None = None,
 ) -> str:
     """The page of ``td`` (experiment B against ``partner``) with ``figs`` drawn in ``folder``,
-    the artefacts' provenance ``prov``, the environment ``env`` and links to ``extra_files``."""
+    the artefacts' provenance ``prov``, the environment ``env``, links to ``extra_files``
+    and, with ``study``, experiment A over the batches."""
     by = {f.key: f for f in figs}
-    h = _head(td, partner)
+    h = _head(td, partner, study is not None)
     h.append("<h2 id='results'>Results (experiment A)</h2>")
     h.append(
         f"<p>Path: {len(td.path.images)} images ("
@@ -89,6 +92,9 @@ def render_html(
     h.append(experiment_a(td))
     h.append(metrics_table(td, "metrics"))
     h.append(failures(td))
+    if study is not None:
+        study_figs = [by[k] for k in ("study-ratios", "study-sweep") if k in by]
+        h += section(study, study_figs, lambda f: _figure_html(folder, f))
 
     h.append("<h2 id='paper'>The paper's figures</h2>")
     h += _figures(folder, by, ("fig3", "fig4", "fig5", "fig6", "fig7"))
@@ -113,7 +119,7 @@ def render_html(
     return "\n".join(h)
 
 
-def _head(td: TaskData, partner: TaskData | None) -> list[str]:
+def _head(td: TaskData, partner: TaskData | None, study: bool) -> list[str]:
     now = _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")
     h = [
         "<!DOCTYPE html>",
@@ -136,6 +142,8 @@ def _head(td: TaskData, partner: TaskData | None) -> list[str]:
     ]
     if partner is not None:
         nav.insert(2, ("expb", "Experiment B"))
+    if study:
+        nav.insert(1, ("study", "Experiment A over the batches"))
     h.append("<nav>" + "".join(f"<a href='#{a}'>{_e(b)}</a>" for a, b in nav) + "</nav>")
     return h
 

@@ -1,10 +1,13 @@
 """The study's rows on disk: the CSV ``make compare`` writes (``docs/EXPERIMENT-A.csv``) and
 ``vismem report --study`` reads back, with each column's type.
 
-Written with 6 significant digits (``nan`` for a measure a failed run does not have, an
-empty ``threshold`` for a run outside the sweep); read back to the types the analysis
-computes with. A file that is not such a CSV is refused as :class:`BadInput`, naming the file
-and what is wrong with it, before anything is written.
+Floats are written exactly (``repr``: read back, they are the numbers the runs measured, so
+the report's intervals are ``make compare``'s to the last digit), ``nan`` for a measure a
+failed run does not have, an empty ``threshold`` for a run outside the sweep; a file
+written with fewer digits (6 significant ones, before) reads as well, and its bootstrap
+bounds can differ from the in-memory ones in the third decimal. Read back to the types the
+analysis computes with. A file that is not such a CSV is refused as :class:`BadInput`,
+naming the file and what is wrong with it, before anything is written.
 """
 
 from __future__ import annotations
@@ -27,6 +30,8 @@ COLUMNS: dict[str, type] = {
 #: the columns that may be empty: the threshold of a run outside the sweep (None), and every
 #: measure (NaN)
 OPTIONAL = {"threshold"} | {k for k, t in COLUMNS.items() if t is float}
+#: where csv.DictReader puts the cells of a row longer than the header
+_EXTRA = "\0extra"
 WHAT = "the rows of experiment A that `make compare` writes (docs/EXPERIMENT-A.csv)"
 
 
@@ -37,7 +42,7 @@ def write_csv(path: Path, rows: list[dict]) -> None:
         w = csv.DictWriter(f, fieldnames=list(COLUMNS), extrasaction="ignore")
         w.writeheader()
         for r in rows:
-            w.writerow({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in r.items()})
+            w.writerow({k: (repr(float(v)) if isinstance(v, float) else v) for k, v in r.items()})
     tmp.replace(path)
 
 
@@ -75,18 +80,21 @@ def read_csv(path: Path) -> list[dict]:
         raise bad("no such file" if not path.exists() else "not a file")
     try:
         with path.open(newline="", encoding="utf-8") as f:
-            reader = csv.DictReader(f, restkey="\0extra")
+            reader = csv.DictReader(f, restkey=_EXTRA)
             header = reader.fieldnames or []
+            if not header:
+                raise bad("the file is empty")
             missing = [c for c in COLUMNS if c not in header]
             if missing:
                 what = "the column" if len(missing) == 1 else "the columns"
-                empty = "" if header else " (the file is empty)"
-                raise bad(f"the header lacks {what} {', '.join(missing)}{empty}")
+                raise bad(f"the header lacks {what} {', '.join(missing)}")
             rows = []
             for raw in reader:
                 line = reader.line_num
-                if "\0extra" in raw or None in raw.values():
-                    raise bad(f"line {line} has not the {len(header)} fields of the header")
+                if _EXTRA in raw or None in raw.values():
+                    n = sum(v is not None for k, v in raw.items() if k != _EXTRA)
+                    n += len(raw.get(_EXTRA, []))
+                    raise bad(f"line {line} has {n} fields, the header {len(header)}")
                 row = dict(raw)
                 for c, kind in COLUMNS.items():
                     try:
