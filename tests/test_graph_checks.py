@@ -238,3 +238,89 @@ def test_path_check_blames_the_false_edge_and_passes_a_consistent_path(rng):
     bad = inconsistent_edge(_exact_path(views, wrong=2), corr, error_px=8.0, min_overlap=0.1)
     assert bad.blamed == 2
     assert any(not s.consistent for s in bad.spans)
+
+
+# --- relations the overlap check refuted, as loop evidence --------------------------------------
+
+
+def _relation(i, j, G, rng, n=60):
+    """i – j with relation ``G`` (points of j into i) on points of j that land in i's frame."""
+    from vismem.graph_checks import _Edge
+
+    uv_j = _points(rng, n)
+    uv_i = apply_homography(G, uv_j)
+    inside = (uv_i[:, 0] > 0) & (uv_i[:, 0] < 639) & (uv_i[:, 1] > 0) & (uv_i[:, 1] < 479)
+    return _Edge(i, j, G, uv_i[inside], uv_j[inside], 1.0 / max(inside.sum(), 1))
+
+
+def test_refuted_relations_break_a_consistent_cluster_of_false_edges(rng):
+    """A photo laid twice far apart: view b, over the right copy, matches the three views
+    over the left one as if it stood there (false edges, consistent with each other: every
+    short cycle through them closes). No true chain joins the two sides, so no cycle can
+    contradict them; but b's true neighbours c, composed with them, give the left views the
+    relations their own direct matches had (and the overlap check refuted): those false
+    edges, and only they, are rejected."""
+    from vismem.graph_checks import loop_consistency
+
+    left = [look_down_pose(p, yaw_deg=y) for p, y in
+            [((-0.32, 0.0, 0.3), 2.0), ((-0.26, 0.03, 0.3), -3.0), ((-0.29, -0.04, 0.3), 1.0)]]
+    right = [look_down_pose(p, yaw_deg=y) for p, y in
+             [((0.28, 0.0, 0.3), 0.0), ((0.33, 0.02, 0.3), 4.0), ((0.30, -0.05, 0.3), -2.0),
+              ((0.25, 0.04, 0.3), 3.0)]]  # fmt: skip
+    views = left + right
+    L, b, C = [0, 1, 2], 3, [4, 5, 6]
+    shift = np.eye(4)
+    shift[0, 3] = -0.58  # where the left copy lies, seen from the right one
+
+    def ghost(k):  # view k as the repeated photo makes it look: moved onto the other copy
+        return shift @ views[k]
+
+    edges, truth = [], []
+    for i in range(len(views)):
+        for j in range(i + 1, len(views)):
+            if (i in L) == (j in L):  # each side's true edges
+                e = _relation(i, j, plane_homography(K, views[i], K, views[j]), rng)
+                ok = True
+            elif i in L and j == b:  # the false edges: b as if over the left copy
+                e = _relation(i, j, plane_homography(K, views[i], K, ghost(j)), rng)
+                ok = False
+            else:
+                continue
+            if len(e.uv_i) >= 20:
+                edges.append(e)
+                truth.append(ok)
+    truth = np.array(truth)
+    assert (~truth).sum() == 3 and truth.sum() >= 6
+    # the left views and b's neighbours matched directly through the copies: refuted
+    refuted = [
+        r for r in (_relation(i, c, plane_homography(K, views[i], K, ghost(c)), rng)
+                    for i in L for c in C)
+        if len(r.uv_i) >= 20
+    ]  # fmt: skip
+    assert len(refuted) >= 3
+    cfg = _loops_only()
+    sizes = [SIZE] * len(views)
+    alone = loop_consistency(edges, sizes, cfg)
+    assert alone.rejected == [] and (alone.contradicting[~truth] == 0).all()
+    ev = loop_consistency(edges, sizes, cfg, refuted)
+    assert sorted(ev.rejected) == sorted(np.flatnonzero(~truth).tolist())
+
+
+def test_few_windows_outside_conflict_only_when_significant():
+    """Below conflict_min_windows outside, the counts decide (Fisher's exact test against
+    the inside's own windows): 4 of 5 windows disagreeing beside 20 agreeing inside is a
+    conflict; 2 of 8 beside a single window inside, or anything without windows inside, is
+    not; with conflict_alpha 0 so few windows give no verdict."""
+    from vismem.graph_checks import Agreement
+
+    cfg = GraphChecksConfig()
+    assert cfg.conflict_min_windows > 8
+    assert Agreement(inside=1.0, outside=0.2, n_inside=20, n_outside=5).conflicting(cfg)
+    assert not Agreement(inside=1.0, outside=0.75, n_inside=1, n_outside=8).conflicting(cfg)
+    assert not Agreement(inside=float("nan"), outside=0.0, n_inside=0, n_outside=8).conflicting(
+        cfg
+    )
+    # as much disagreement inside as outside: the repeated photo's own region is as bad
+    assert not Agreement(inside=0.2, outside=0.2, n_inside=20, n_outside=5).conflicting(cfg)
+    off = GraphChecksConfig(conflict_alpha=0.0)
+    assert not Agreement(inside=1.0, outside=0.2, n_inside=20, n_outside=5).conflicting(off)

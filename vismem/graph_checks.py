@@ -16,8 +16,14 @@ cues, applied by build-graph after every pair is verified, tell them apart:
    two views of one place that also see a repeated photo have their true relation too.
 2. **Loop consistency** (:func:`loop_consistency`), for what the first cannot see (bare
    surroundings): cycles of three or four accepted edges, whose composed homography is
-   checked on each edge's own inliers. An edge is rejected only with strong evidence:
-   at least ``loop_min_cycles`` inconsistent cycles, each of whose other edges is itself
+   checked on each edge's own inliers that every image of the cycle sees; a cycle found
+   inconsistent on any edge's points counts against each of its edges. The relations the
+   first check refuted count too: two accepted edges i – k – j whose composition
+   reproduces a refuted relation of (i, j) form an inconsistent "cycle" — false edges
+   from repeated content that agree with each other (short cycles see only their
+   cluster) betray themselves when composed with a true edge into a relation the images
+   already showed false. An edge is rejected only with strong evidence: at least
+   ``loop_min_cycles`` inconsistent cycles, each of whose other edges is itself
    confirmed by a consistent cycle that does not pass through the edge, and at least
    ``loop_ratio`` times as many of them as its consistent cycles; the worst such edge
    first, then the evidence recounted without it.
@@ -26,7 +32,7 @@ cues, applied by build-graph after every pair is verified, tell them apart:
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
@@ -68,6 +74,12 @@ class GraphChecksConfig:
         0.2, doc="reject when the fraction of disagreeing windows outside the inlier region "
         "exceeds the fraction inside it by more than this", min=0.0, max=1.0,
     )  # fmt: skip
+    conflict_alpha: float = option(
+        0.01, doc="with fewer windows outside than conflict_min_windows, reject only when the "
+        "outside disagrees more than the inside at this significance (one-sided Fisher exact "
+        "test on the two regions' window counts); 0: no verdict on so few windows",
+        min=0.0, max=1.0,
+    )  # fmt: skip
     conflict_prior_disagreement: float = option(
         0.3, doc="the reference disagreement when the inlier region has too few windows to "
         "measure its own", min=0.0, max=1.0,
@@ -105,15 +117,20 @@ class GraphChecksConfig:
                 f"windows outside the inliers' hull, the fraction of them that disagree exceeds "
                 f"the fraction inside it (or {self.conflict_prior_disagreement:g} when fewer "
                 f"than {self.conflict_min_windows} inside) by more than "
-                f"{self.conflict_margin:g}; "
+                f"{self.conflict_margin:g}; with fewer outside, when it exceeds the inside's "
+                f"by more than that at significance {self.conflict_alpha:g} (one-sided Fisher "
+                "exact test); "
                 f"then up to {self.conflict_retries} fits of the matches the rejected "
                 "homographies do not explain"
             )
         if self.loops:
             parts.append(
                 f"loop consistency: cycles of 3 to {self.loop_max_length} edges, consistent "
-                f"when the composed homography moves the edge's inliers by <= "
-                f"{self.loop_error_px:g} px (median); rejected with >= {self.loop_min_cycles} "
+                f"when the composed homography moves the inliers of each edge seen by every "
+                f"image of the cycle by <= {self.loop_error_px:g} px (median), the verdict "
+                "shared by its edges; two edges composing to a relation the conflicting check "
+                f"refuted (within {self.loop_error_px:g} px on its inliers) an inconsistent "
+                f"cycle; rejected with >= {self.loop_min_cycles} "
                 f"inconsistent cycles whose other edges are each confirmed by a consistent "
                 f"cycle avoiding the edge, >= {self.loop_ratio:g} x its consistent cycles "
                 "(worst edge first, then recounted)"
@@ -135,7 +152,7 @@ class Agreement:
 
     def conflicting(self, cfg: GraphChecksConfig) -> bool:
         if self.n_outside < cfg.conflict_min_windows:
-            return False  # too little texture around the inliers to say anything
+            return self._significant(cfg)
         # the inlier region's own disagreement (misregistration, blur, noise) is the
         # reference; a region too small to measure it gets the configured prior instead
         if self.n_inside >= cfg.conflict_min_windows:
@@ -143,6 +160,22 @@ class Agreement:
         else:
             reference = cfg.conflict_prior_disagreement
         return bool((1.0 - self.outside) - reference > cfg.conflict_margin)
+
+    def _significant(self, cfg: GraphChecksConfig) -> bool:
+        """Too few windows outside for a fraction to mean much: the outside must disagree
+        more than the inside by the margin, and the counts must make that difference
+        unlikely by chance (one-sided Fisher exact test at ``conflict_alpha``). No prior
+        here: without windows of its own inside, a handful outside says nothing."""
+        if not cfg.conflict_alpha or self.n_outside == 0 or self.n_inside == 0:
+            return False
+        if (1.0 - self.outside) - (1.0 - self.inside) <= cfg.conflict_margin:
+            return False
+        from scipy.stats import fisher_exact
+
+        k_out = round((1.0 - self.outside) * self.n_outside)
+        k_in = round((1.0 - self.inside) * self.n_inside)
+        table = [[k_out, self.n_outside - k_out], [k_in, self.n_inside - k_in]]
+        return bool(fisher_exact(table, alternative="greater")[1] < cfg.conflict_alpha)
 
 
 def _local_stats(a: np.ndarray, b: np.ndarray, w: int):
@@ -255,9 +288,16 @@ class LoopEvidence:
 
 
 def loop_consistency(
-    edges: list[_Edge], sizes: list[tuple[int, int]], cfg: GraphChecksConfig
+    edges: list[_Edge],
+    sizes: list[tuple[int, int]],
+    cfg: GraphChecksConfig,
+    refuted: list[_Edge] = (),
 ) -> LoopEvidence:
-    """Test every edge's cycles and reject, one at a time, the edges strongly contradicted."""
+    """Test every edge's cycles and reject, one at a time, the edges strongly contradicted.
+
+    ``refuted``: relations of pairs that the conflicting-observation check rejected (i_G_j
+    on their own inliers): two accepted edges i – k – j whose composition reproduces one
+    carry a relation the images showed false, as an inconsistent cycle would."""
     E = len(edges)
     where = {(min(e.i, e.j), max(e.i, e.j)): k for k, e in enumerate(edges)}
     adj: dict[int, set] = {}
@@ -265,6 +305,7 @@ def loop_consistency(
         adj.setdefault(e.i, set()).add(e.j)
         adj.setdefault(e.j, set()).add(e.i)
     # records[e] = [(other edge ids, consistent)] for each cycle through e tested on e's points
+    # (then shared by every edge of the cycle, below)
     records: list[list[tuple[frozenset, bool]]] = [[] for _ in range(E)]
     for k, e in enumerate(progress(edges, "check loops")):
         cycles = _cycles(adj, e.i, e.j, cfg.loop_max_length)
@@ -289,6 +330,27 @@ def loop_consistency(
                 where[(min(a, b), max(a, b))] for a, b in zip(c[:-1], c[1:], strict=True)
             )
             records[k].append((others, bool(np.median(err) <= cfg.loop_error_px)))
+    # a pair the conflicting-observation check refuted is evidence against the paths of two
+    # accepted edges whose composition reproduces its relation (on its own inliers, which
+    # both of its images see): such a path says what the images showed false
+    for r in refuted:
+        for k in sorted(adj.get(r.i, set()) & adj.get(r.j, set())):
+            uv = apply_homography(_G(edges, where, r.i, k) @ _G(edges, where, k, r.j), r.uv_j)
+            if np.median(np.linalg.norm(uv - r.uv_i, axis=1)) <= cfg.loop_error_px:
+                a, b = where[(min(r.i, k), max(r.i, k))], where[(min(k, r.j), max(k, r.j))]
+                records[a].append((frozenset({b}), False))
+    # a cycle's composition is the identity or it is not, whichever edge's points showed it
+    # (an edge's points often leave the frames of a cycle that another edge's stay in): its
+    # verdict, inconsistent if any test says so, counts for each of its edges
+    verdict: dict[frozenset, bool] = {}
+    for k in range(E):
+        for o, good in records[k]:
+            key = o | {k}
+            verdict[key] = verdict.get(key, True) and good
+    records = [[] for _ in range(E)]
+    for key, good in verdict.items():
+        for k in sorted(key):
+            records[k].append((key - {k}, good))
     tested = np.array([len(r) for r in records], np.int64)
     active = np.ones(E, bool)
     rejected: list[int] = []
@@ -371,6 +433,8 @@ class CheckResults:
     inliers: list
     seconds_conflicting: float = 0.0
     seconds_loops: float = 0.0
+    #: the homographies the conflicting-observation check rejected, on their own inliers
+    refuted: list = field(default_factory=list)
 
     @property
     def rejected_conflicting(self) -> int:
@@ -416,6 +480,8 @@ def check_edges(
                 if not ag.conflicting(cfg):
                     break
                 rejected.append(G)
+                kp_i, kp_j = keypoints(i)[inl[:, 0]], keypoints(j)[inl[:, 1]]
+                res.refuted.append(_Edge(i, j, np.asarray(G, np.float64), kp_i, kp_j, 0.0))
                 again = None
                 if rematch is not None and len(rejected) <= cfg.conflict_retries:
                     again = rematch(r, tuple(rejected))
@@ -438,7 +504,7 @@ def check_edges(
                 _Edge(i, j, np.asarray(G, np.float64), keypoints(i)[inl[:, 0]],
                       keypoints(j)[inl[:, 1]], 1.0 / max(len(inl), 1))
             )  # fmt: skip
-        ev = loop_consistency(edges, sizes, cfg)
+        ev = loop_consistency(edges, sizes, cfg, res.refuted)
         res.loops_tested[rows] = ev.tested
         res.loops_consistent[rows] = ev.consistent
         res.loops_contradicting[rows] = ev.contradicting
