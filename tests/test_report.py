@@ -388,7 +388,8 @@ def test_cli_bad_input_exit_code_and_help(tmp_path, small):
     assert "vismem plan-path" in " ".join(res.stderr.split()) and "Traceback" not in res.output
     res = runner.invoke(app, ["report", "--help"])
     assert res.exit_code == 0
-    for opt in ("--workspace", "--task", "--out", "--rotated-task", "--overwrite", "--json"):
+    for opt in ("--workspace", "--task", "--out", "--rotated-task", "--study", "--overwrite",
+                "--json"):  # fmt: skip
         assert opt in res.output
     precious = tmp_path / "mine"
     precious.mkdir()

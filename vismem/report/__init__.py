@@ -8,6 +8,8 @@
 - :mod:`~vismem.report.figures`: the figures, assembled from a task
   (:mod:`~vismem.report.figures.build`) and drawn from plain arrays (the other modules).
 - :mod:`~vismem.report.results`: the results as HTML (tables, failures, experiments A and B).
+- :mod:`~vismem.report.study`: experiment A over the batches (``--study``), from the CSV
+  of ``make compare`` through :mod:`vismem.study`.
 - :mod:`~vismem.report.page`: the HTML page.
 - :mod:`~vismem.report.publish`: the output folder, replaced as a whole and atomically.
 
