@@ -131,6 +131,8 @@ def test_report_with_study_shows_both_figures_and_the_ratios(ws, tmp_path):
         ("short row", r"line 2 has 5 fields, the header 27"),
         ("not a file", r"no such file"),
         ("empty", r"the file is empty"),
+        ("another file", r"lacks 27 of the 27 columns \(batch, task, seed, n_images, …\)"),
+        ("not UTF-8", r"not UTF-8 text"),
     ],
 )
 def test_a_bad_study_csv_exits_2_and_changes_nothing(ws, tmp_path, problem, expected):
@@ -151,7 +153,11 @@ def test_a_bad_study_csv_exits_2_and_changes_nothing(ws, tmp_path, problem, expe
         lines[1] = ",".join(lines[1].split(",")[:5])
     elif problem == "empty":
         lines = []
+    elif problem == "another file":
+        lines = ["x,y", "1,2"]
     csv.write_text("\n".join(lines) + "\n")
+    if problem == "not UTF-8":
+        csv.write_bytes(csv.read_bytes().replace(b"potential", b"potential\xff", 1))
     if problem == "not a file":
         csv.unlink()
     before = _snapshot(ws.root)

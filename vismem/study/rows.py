@@ -86,6 +86,11 @@ def read_csv(path: Path) -> list[dict]:
                 raise bad("the file is empty")
             missing = [c for c in COLUMNS if c not in header]
             if missing:
+                if len(missing) > 6:  # another file altogether: a few names say enough
+                    raise bad(
+                        f"the header lacks {len(missing)} of the {len(COLUMNS)} columns "
+                        f"({', '.join(missing[:4])}, …)"
+                    )
                 what = "the column" if len(missing) == 1 else "the columns"
                 raise bad(f"the header lacks {what} {', '.join(missing)}")
             rows = []
