@@ -144,3 +144,46 @@ def test_template_refinement_rejects_wrong_place():
     t_G_i = plane_homography(K, w_T_i, K, w_T_i)
     _, ok, _ = refine_entering_points(img_t, uv_i, img_i, uv_i, t_G_i, TrackerConfig())
     assert not ok.any()
+
+
+def test_predicted_start_and_shallow_pyramid_track_as_the_full_one():
+    """With the start predicted from each point's last displacement, KLT needs no pyramid
+    (adaptive levels pick 0) and finds the ground truth as well as the full pyramid; when the
+    motion stops at once, the points lost at level 0 are tracked again with every level."""
+    R = default_renderer()
+    K = R.K
+    w_T_a = pose(-0.2, -0.1)
+    img_a = R.render(w_T_a)
+    uv0 = detect_corners(img_a, 200)
+    cfg = TrackerConfig(predict_motion=True, adaptive_levels=True)
+    fast, full = KLTTracker(cfg), KLTTracker(TrackerConfig())
+    fast.set_reference(img_a)
+    full.set_reference(img_a)
+    xi = np.array([0.004, -0.002, 0.0, 0.0, 0.0, 0.004])  # ~4.5 px a frame
+    w_T, uv_fast, uv_full, vel = w_T_a, uv0.copy(), uv0.copy(), np.zeros_like(uv0)
+    levels = []
+    for k in range(12):
+        if k < 8:
+            w_T = w_T @ twist_exp(xi)
+        # from frame 8 on the camera stands still: the prediction is ~4.5 px off once
+        img = R.render(w_T)
+        levels.append(fast.levels_needed())
+        new_fast, ok_fast = fast.track(img, uv_fast, uv_fast + vel)
+        vel = new_fast - uv_fast
+        uv_fast = new_fast
+        uv_full, ok_full = full.track(img, uv_full)
+        truth = apply_homography(plane_homography(K, w_T, K, w_T_a), uv0)
+        err = []
+        for uv, ok in ((uv_fast, ok_fast), (uv_full, ok_full)):
+            keep = ok & _inside(truth)
+            assert keep.sum() > 100
+            err.append(np.median(np.linalg.norm(uv[keep] - truth[keep], axis=1)))
+        # frame-to-frame KLT drifts under rotation whatever its start: as much, no more
+        assert err[0] <= 1.1 * err[1] + 0.01 and err[1] < 0.2
+        assert ok_fast.sum() >= 0.95 * ok_full.sum()
+        uv_fast = np.where(ok_fast[:, None], uv_fast, truth)  # lost points re-enter at truth
+        uv_full = np.where(ok_full[:, None], uv_full, truth)
+        vel[~ok_fast] = np.median(vel[ok_fast], axis=0)  # as Perception's entries
+    assert levels[0] == TrackerConfig().levels  # no motion known yet: the full pyramid
+    assert max(levels[2:8]) == 0  # constant motion: predicted, no pyramid needed
+    assert levels[9] > 0  # after the stop's surprise, deeper again

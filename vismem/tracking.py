@@ -32,6 +32,22 @@ class TrackerConfig:
     fb_threshold_px: float = option(
         0.5, doc="forward-backward check: max distance after tracking back", unit="px", min=0.0
     )
+    predict_motion: bool = option(
+        False,
+        doc="start each point where its last displacement (constant image velocity) puts it, "
+        "so the pyramid absorbs only the change of motion",
+    )
+    adaptive_levels: bool = option(
+        False,
+        doc="pyramid levels from the last frame's start errors (90th percentile of the motion "
+        "KLT had to find), at most `levels`; points lost with fewer are tracked again with all",
+    )
+    capture_px: float = option(
+        2.5,
+        doc="adaptive levels: start error one pyramid level absorbs (level L: capture_px·2^L)",
+        unit="px",
+        min=0.1,
+    )
     patch_px: int = option(13, doc="entry refinement: template side (odd)", unit="px", min=5)
     search_px: int = option(
         4, doc="entry refinement: search radius around the prediction", unit="px", min=1
@@ -60,6 +76,8 @@ class KLTTracker:
     def __init__(self, cfg: TrackerConfig | None = None):
         self.cfg = cfg or TrackerConfig()
         self._prev = None
+        #: the last frame's 90th percentile of |found − start| over the points (adaptive levels)
+        self._start_error: float | None = None
         self._crit = (
             cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS,
             self.cfg.max_iters,
@@ -69,36 +87,63 @@ class KLTTracker:
     def set_reference(self, image: np.ndarray) -> None:
         """Make ``image`` the previous frame (e.g. ψ0 at initialisation)."""
         self._prev = image
+        self._start_error = None
 
     def track(
         self, image: np.ndarray, uv_prev: np.ndarray, uv_guess: np.ndarray | None = None
     ) -> tuple[np.ndarray, np.ndarray]:
         """Track ``uv_prev`` (n, 2) from the previous frame into ``image``.
 
-        Returns (uv (n, 2), ok (n,) bool): ok is the KLT status of both
-        directions and the forward–backward distance ≤ ``fb_threshold_px``.
-        ``image`` becomes the previous frame.
+        ``uv_guess`` (n, 2): where each point is expected (e.g. its position plus its last
+        displacement), the start of the search. Returns (uv (n, 2), ok (n,) bool): ok is the
+        KLT status of both directions and the forward–backward distance ≤
+        ``fb_threshold_px``. ``image`` becomes the previous frame.
         """
         n = len(uv_prev)
         if self._prev is None or n == 0:
             self._prev = image
             return np.asarray(uv_prev, float).reshape(-1, 2).copy(), np.ones(n, bool)
-        win = (self.cfg.win_px, self.cfg.win_px)
         p0 = np.ascontiguousarray(uv_prev, np.float32).reshape(-1, 1, 2)
-        flags = 0
-        p1 = None
-        if uv_guess is not None:
-            p1 = np.ascontiguousarray(uv_guess, np.float32).reshape(-1, 1, 2).copy()
-            flags = cv2.OPTFLOW_USE_INITIAL_FLOW
+        p_start = p0 if uv_guess is None else np.ascontiguousarray(uv_guess, np.float32)
+        p_start = p_start.reshape(-1, 1, 2)
+        levels = self.levels_needed()
+        uv, ok = self._lk(image, p0, p_start, levels)
+        if levels < self.cfg.levels and not ok.all():
+            # the motion changed more than the last frame's did (a stop, a new law): the
+            # points lost with the shallow pyramid get the full one, from no guess
+            lost = np.flatnonzero(~ok)
+            uv[lost], ok[lost] = self._lk(image, p0[lost], p0[lost], self.cfg.levels)
+        if ok.any():
+            start = p_start.reshape(-1, 2)[ok]
+            # a high quantile, not the maximum: the few points a shallow pyramid misses are
+            # tracked again with every level, and one of them should not deepen every frame
+            err = np.linalg.norm(uv[ok] - start, axis=1)
+            self._start_error = float(np.quantile(err, 0.9))
+        self._prev = image
+        return uv, ok
+
+    def levels_needed(self) -> int:
+        """Pyramid levels for the next frame: ``levels``, or with ``adaptive_levels`` the
+        fewest whose capture (``capture_px``·2^L) covers the last frame's start errors (their
+        90th percentile)."""
+        cfg = self.cfg
+        if not cfg.adaptive_levels or self._start_error is None:
+            return cfg.levels
+        need = int(np.ceil(np.log2(max(self._start_error / cfg.capture_px, 1.0))))
+        return min(cfg.levels, need)
+
+    def _lk(self, image, p0, p_start, levels: int) -> tuple[np.ndarray, np.ndarray]:
+        """Forward KLT from ``p_start`` over ``levels``, the forward–backward check; (uv, ok)."""
+        win = (self.cfg.win_px, self.cfg.win_px)
         p1, st1, _ = cv2.calcOpticalFlowPyrLK(
             self._prev,
             image,
             p0,
-            p1,
+            p_start.copy(),
             winSize=win,
-            maxLevel=self.cfg.levels,
+            maxLevel=levels,
             criteria=self._crit,
-            flags=flags,
+            flags=cv2.OPTFLOW_USE_INITIAL_FLOW,
         )
         p0b, st2, _ = cv2.calcOpticalFlowPyrLK(
             image,
@@ -115,7 +160,6 @@ class KLTTracker:
         h, w = image.shape[:2]
         uv = p1.reshape(-1, 2).astype(float)
         ok &= (uv[:, 0] >= 0) & (uv[:, 0] <= w - 1) & (uv[:, 1] >= 0) & (uv[:, 1] <= h - 1)
-        self._prev = image
         return uv, ok
 
 

@@ -318,6 +318,9 @@ class Perception:
         self.trk_src = np.zeros(0, np.int64)
         self.trk_anchor = np.zeros(0, np.int64)
         self.trk_fail = np.zeros(0, np.int64)
+        #: each tracked point's last displacement in the image (px a step), for the
+        #: tracker's prediction (``tracker.predict_motion``)
+        self.trk_vel = np.zeros((0, 2))
         self.tracked_flag = np.zeros(U, bool)
         self.cooldown = np.full(U, -1, np.int64)
         self.G = [None] * (N + 1)
@@ -416,6 +419,9 @@ class Perception:
         self.trk_src = np.concatenate([self.trk_src, src])
         self.trk_anchor = np.concatenate([self.trk_anchor, np.full(len(g), self.k)])
         self.trk_fail = np.concatenate([self.trk_fail, np.zeros(len(g), np.int64)])
+        # a point that enters moves as the others do: their median displacement
+        v = np.median(self.trk_vel, axis=0) if len(self.trk_vel) else np.zeros(2)
+        self.trk_vel = np.concatenate([self.trk_vel, np.tile(v, (len(g), 1))])
         self.tracked_flag[g] = True
 
     def _keep_tracked(self, keep: np.ndarray) -> None:
@@ -425,6 +431,7 @@ class Perception:
         self.trk_src = self.trk_src[keep]
         self.trk_anchor = self.trk_anchor[keep]
         self.trk_fail = self.trk_fail[keep]
+        self.trk_vel = self.trk_vel[keep]
 
     # ------------------------------------------------------------------ step 2
     def _fit(self, dst: np.ndarray, src: np.ndarray, all_points: bool):
@@ -661,6 +668,7 @@ class Perception:
         no M_i with N_M visible points): the camera stands still, and the next steps search
         for the hidden points with the last good homographies."""
         self._searching = True
+        self.trk_vel[:] = 0.0  # the camera stands still while the view is lost
         self.lost_steps += 1
         self._blind = self._blind + 1 if blind else 0
 
@@ -695,7 +703,9 @@ class Perception:
             self._init(image_t)
         # 1. tracking
         if len(self.trk_g):
-            uv, ok = self.tracker.track(image_t, self.trk_uv)
+            guess = self.trk_uv + self.trk_vel if self.cfg.tracker.predict_motion else None
+            uv, ok = self.tracker.track(image_t, self.trk_uv, guess)
+            self.trk_vel = uv - self.trk_uv
             self.trk_uv = uv
             self._keep_tracked(ok)
         else:
