@@ -55,7 +55,16 @@ def _time(fn, repeats: int = 200) -> np.ndarray:
     return out
 
 
-def closed_loop(sp, robot_kind: str) -> None:
+def fast_tracking() -> ServoConfig:
+    """The servo config with the KLT of issue 13: predicted starts, adaptive pyramid depth."""
+    import dataclasses
+
+    cfg = ServoConfig()
+    trk = dataclasses.replace(cfg.perception.tracker, predict_motion=True, adaptive_levels=True)
+    return dataclasses.replace(cfg, perception=dataclasses.replace(cfg.perception, tracker=trk))
+
+
+def closed_loop(sp, robot_kind: str, cfg: ServoConfig | None = None, label: str = ""):
     if robot_kind == "ur5":
         robot = UR5Robot(RobotConfig())
         assert robot.reset(sp.poses[0]).ok
@@ -69,14 +78,14 @@ def closed_loop(sp, robot_kind: str) -> None:
         last[0] = now
 
     res = run_closed_loop(
-        sp.path, ServoConfig(), robot, sp.renderer, LoopConfig(max_steps=3000),
+        sp.path, cfg or ServoConfig(), robot, sp.renderer, LoopConfig(max_steps=3000),
         sp.poses[-1], np.random.default_rng(0), progress=tick,
     )  # fmt: skip
     T = np.asarray(res.rows["timing_ms"])
     total = T.sum(axis=1)
     s = res.summary
     print(
-        f"\nclosed loop, {robot_kind}: {s['reason']} after {s['steps']} steps, final error "
+        f"\nclosed loop, {robot_kind}{label}: {s['reason']} after {s['steps']} steps, final error "
         f"{s['final_error_mm']:.3f} mm / {s['final_error_deg']:.4f} deg, "
         f"median {np.median(np.asarray(res.rows['n_tracked'])):.0f} tracked points"
     )
@@ -202,6 +211,8 @@ def main() -> None:
     ap.add_argument("--batch", type=int, default=0, help="run N random tasks instead")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--case", choices=[*CASES, "all"], default="base")
+    ap.add_argument("--pairs", type=int, default=3,
+                    help="UR5 on the U: alternating runs of the default and the fast tracking")
     args = ap.parse_args()
     cv2.setNumThreads(1)
     if args.batch:
@@ -212,31 +223,62 @@ def main() -> None:
     print(f"path: {sp.path.N + 1} images, {sum(len(p.idx_i) for p in sp.path.pairs)} matches")
     micro(sp)
     for kind in ("free", "ur5") if args.robot == "both" else (args.robot,):
-        total, T = closed_loop(sp, kind)
-        if kind == "ur5" and args.task == "u":
-            _record_step(total, T)
+        if kind != "ur5" or args.task != "u":
+            closed_loop(sp, kind)
+            continue
+        # alternating pairs, so that the load's drift falls on both tracking configs alike
+        runs = {"default": [], "fast": []}
+        for _ in range(args.pairs):
+            for name, cfg in (("default", ServoConfig()), ("fast", fast_tracking())):
+                runs[name].append(closed_loop(sp, kind, cfg, f", {name} tracking"))
+        _record_step(runs)
 
 
-def _record_step(total, T) -> None:
-    """The servo-loop target of issue 13 in benchmarks/results.json."""
+def _record_step(runs: dict) -> None:
+    """The servo-loop target of issue 13 in benchmarks/results.json: the median step of each
+    tracking config (the median over its runs of each run's median), and their ratio."""
     import sys
     from pathlib import Path
 
     sys.path.insert(0, str(Path(__file__).resolve().parent))
     import results
 
-    med = float(np.median(total))
-    parts = {n: float(np.median(T[:, i])) for i, n in enumerate(TIMING_PARTS)}
+    out, med = {}, {}
+    for name, rs in runs.items():
+        meds = [float(np.median(total)) for total, _ in rs]
+        med[name] = float(np.median(meds))
+        parts = {
+            n: float(np.median([np.median(T[:, i]) for _, T in rs]))
+            for i, n in enumerate(TIMING_PARTS)
+        }
+        out[name] = {"step_ms_per_run": results.stats(meds), "parts_median_ms": parts}
+    ratios = [
+        float(np.median(f[0])) / float(np.median(d[0]))
+        for d, f in zip(runs["default"], runs["fast"], strict=True)
+    ]
+    out["fast_over_default"] = results.stats(ratios)
     load = results.load()
+    out["load"] = load
+    print(
+        f"\nmedian step: default {med['default']:.2f} ms, fast tracking {med['fast']:.2f} ms; "
+        f"fast/default per pair {', '.join(f'{r:.2f}' for r in ratios)}"
+    )
+    parts = out["default"]["parts_median_ms"]
     results.record(
         "servo_loop",
-        {"step_ms": results.stats(total), "parts_median_ms": parts, "load": load},
+        out,
         [results.target(
-            "servo loop step, UR5, 640×480, U path (median)", "≤ 3 ms",
-            f"{med:.2f} ms (track {parts.get('track', float('nan')):.2f} ms; load {load[0]:.1f})",
-            med <= 3.0,
-            "the KLT work of issue 13 (track only what the window needs, pyramid depth from "
-            "the motion) is not done yet",
+            "servo loop step, UR5, 640×480, U path (median), default tracking", "≤ 3 ms",
+            f"{med['default']:.2f} ms (track {parts['track']:.2f} ms; load {load[0]:.1f})",
+            med["default"] <= 3.0,
+            "the default KLT starts every point where it was, over the full pyramid",
+        ), results.target(
+            "servo loop step, UR5, 640×480, U path (median), fast tracking "
+            "(servo.perception.tracker.predict_motion, adaptive_levels)", "≤ 3 ms",
+            f"{med['fast']:.2f} ms (track {out['fast']['parts_median_ms']['track']:.2f} ms; "
+            f"{np.median(ratios):.2f}× the default's step in alternating pairs)",
+            med["fast"] <= 3.0,
+            "opt-in: the batches and the docs' figures run the default tracking",
         )],
     )  # fmt: skip
 
