@@ -73,6 +73,20 @@ class PostureConfig:
         unit="m",
         min=1e-4,
     )
+    plan_view: bool = option(
+        True,
+        doc="turning round: choose the pivot on the desired heading's line, the drive direction "
+        "and the turn's sense that keep most of ψN's points in C_free (GoalView, predicted from "
+        "the pose estimate and the calibration); off: the pivot below the desired camera, the "
+        "shorter turn, driving and turning at once",
+    )
+    pivot_search_m: float = option(
+        0.15,
+        doc="turning round with plan_view: pivots searched along the desired heading's line "
+        "within this of the desired axle, every centimetre",
+        unit="m",
+        min=0.0,
+    )
     direction_hysteresis_deg: float = option(
         20.0,
         doc="drive backwards when the goal lies behind (|α| > 90°); switch direction only when "
@@ -154,6 +168,94 @@ def lyapunov(pose_err: np.ndarray, cfg: PostureConfig) -> float:
     return 0.5 * e * e + 0.5 * (alpha * alpha + cfg.gain_theta * theta * theta)
 
 
+def _planar(poses: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Rotations (m, 2, 2) and positions (m, 2) of planar poses (m, 3) = (x, y, θ)."""
+    c, s = np.cos(poses[:, 2]), np.sin(poses[:, 2])
+    return np.stack([np.stack([c, -s], -1), np.stack([s, c], -1)], -2), poses[:, :2]
+
+
+class GoalView:
+    """What the robot knows of the desired view before it moves: ψN's trackable points on the
+    floor, in the desired base's frame, and how its own camera sees the floor (the mount,
+    the intrinsics, C_free). :meth:`count` predicts how many of those points a base pose
+    keeps in C_free; from the pose estimate and the calibration only, never the simulator.
+
+    Parameters
+    ----------
+    uv_N
+        (n, 2) pixels of ψN's points (those the servo tracks).
+    K_N
+        ψN's intrinsics; ψN is the robot's own camera on the desired base (``b_T_c``).
+    b_T_c, K, c_free
+        The mount, the live camera's intrinsics and C_free (u_min, u_max, v_min, v_max).
+    """
+
+    def __init__(self, uv_N, K_N, b_T_c, K, c_free):
+        self.b_T_c = np.asarray(b_T_c, float)
+        self.K = np.asarray(K, float)
+        self.c_free = tuple(float(c) for c in c_free)
+        uv = np.asarray(uv_N, float).reshape(-1, 2)
+        rays = self.b_T_c[:3, :3] @ np.linalg.solve(K_N, np.c_[uv, np.ones(len(uv))].T)
+        o = self.b_T_c[:3, 3]
+        down = rays[2] < -1e-9
+        #: (n, 2) the points on the floor z = 0, desired base frame
+        self.points = (o[:, None] - rays[:, down] * (o[2] / rays[2, down])).T[:, :2]
+
+    def count(self, poses: np.ndarray) -> np.ndarray:
+        """(m,) points inside C_free for each base pose (m, 3) (x, y, θ) in the goal frame."""
+        R, p = _planar(np.asarray(poses, float).reshape(-1, 3))
+        q = np.einsum("mji,mnj->mni", R, self.points[None] - p[:, None])  # in the base
+        q3 = np.concatenate([q, np.zeros(q.shape[:2] + (1,))], -1) - self.b_T_c[:3, 3]
+        c = q3 @ self.b_T_c[:3, :3]  # in the camera: R_bcᵀ (q - t)
+        z = c[..., 2]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            u = self.K[0, 0] * c[..., 0] / z + self.K[0, 2]
+            v = self.K[1, 1] * c[..., 1] / z + self.K[1, 2]
+        u_m, u_M, v_m, v_M = self.c_free
+        inside = (z > 0) & (u >= u_m) & (u <= u_M) & (v >= v_m) & (v <= v_M)
+        return inside.sum(axis=1)
+
+
+def turn_remaining(phi: float, sense: int) -> float:
+    """The heading change still to turn to the desired heading, the long way round when
+    ``sense`` (±1) says so and the short way is not already nearly done."""
+    r = math.remainder(-phi, 2 * math.pi)
+    if sense and sense * r < 0 and abs(r) > math.radians(20.0):
+        r += sense * 2 * math.pi
+    return r
+
+
+def plan_turning_round(
+    start: np.ndarray, view: GoalView, pivots: np.ndarray
+) -> tuple[np.ndarray, bool, int, int]:
+    """The turning round that keeps most of ψN's points in C_free, predicted by ``view``:
+    from ``start`` (x, y, φ) turn on the spot to face the pivot (forwards) or to turn one's
+    back to it (backwards), drive straight to it, turn on the spot to the desired heading
+    (either sense). Returns (pivot, forwards, sense, the fewest points predicted in C_free
+    along it); among equals the first pivot of ``pivots``, forwards, the shorter turn."""
+    start = np.asarray(start, float)
+    best = None
+    f = np.linspace(0.0, 1.0, 16)
+    for P in np.asarray(pivots, float).reshape(-1, 2):
+        d = P - start[:2]
+        for forwards in (True, False):
+            head = math.atan2(d[1], d[0]) + (0.0 if forwards else math.pi)
+            face = math.remainder(head - start[2], 2 * math.pi)
+            legs = [
+                np.c_[np.tile(start[:2], (16, 1)), start[2] + f * face],
+                np.c_[start[:2] + f[:, None] * d, np.full(16, head)],
+            ]
+            seen = min(int(view.count(leg).min()) for leg in legs)
+            short = turn_remaining(head, 0)
+            for sense in sorted((1, -1), key=lambda s: s * short < 0):
+                r = turn_remaining(head, sense)
+                spin = np.c_[np.tile(P, (32, 1)), head + np.linspace(0.0, r, 32)]
+                score = min(seen, int(view.count(spin).min()))
+                if best is None or score > best[3]:
+                    best = (P.copy(), forwards, sense, score)
+    return best
+
+
 def _reversed(pose_err: np.ndarray) -> np.ndarray:
     """The same pose for the robot driving backwards: base and goal both turned by π, so
     the position in the goal frame changes sign and the relative heading does not."""
@@ -181,12 +283,40 @@ class PostureLaw:
     (:meth:`progress_value`, what the stall detector reads), and the stages come in order.
     """
 
-    def __init__(self, cfg: PostureConfig, pivot: tuple[float, float] = (0.0, 0.0)):
+    def __init__(
+        self,
+        cfg: PostureConfig,
+        pivot: tuple[float, float] = (0.0, 0.0),
+        view: GoalView | None = None,
+    ):
         self.cfg = cfg
         self.pivot = np.asarray(pivot, float)
+        #: what the camera would see of ψN from a pose: with it (and ``plan_view``) the
+        #: turning round is planned to keep ψN's points in view (:func:`plan_turning_round`)
+        self.view = view
         #: "pivot", "turn" or "polar"; None before the first command
         self.stage: str | None = None
         self.backwards = False
+        #: the planned turning round: drive direction to the pivot (None: either, steering
+        #: while driving), the turn's sense (0: the shorter), the points it keeps in C_free
+        self.drive_forwards: bool | None = None
+        self.sense = 0
+        self.planned_points = -1
+        #: planned: the robot still turns on the spot to face the pivot
+        self.facing = False
+
+    def _plan(self, pose_err: np.ndarray) -> None:
+        """Plan the turning round on ψN's points (``view``), once, as it starts."""
+        if self.view is None or not self.cfg.plan_view:
+            return
+        s = np.arange(-self.cfg.pivot_search_m, self.cfg.pivot_search_m + 1e-9, 0.01)
+        s = s[np.argsort(np.abs(s - self.pivot[0]), kind="stable")]  # nearest the default first
+        pivots = np.r_[self.pivot[None], np.c_[s, np.full(len(s), self.pivot[1])]]
+        P, self.drive_forwards, self.sense, self.planned_points = plan_turning_round(
+            pose_err, self.view, pivots
+        )
+        self.pivot = P
+        self.facing = True
 
     def _to_pivot(self, pose_err: np.ndarray) -> tuple[float, float]:
         """(distance, bearing) of the pivot from the axle, the bearing from the heading."""
@@ -199,21 +329,24 @@ class PostureLaw:
         phi = math.remainder(float(pose_err[2]), 2 * math.pi)
         if self.stage is None:
             self.stage = "pivot" if abs(phi) > math.radians(cfg.turn_first_deg) else "polar"
+            if self.stage == "pivot":
+                self._plan(pose_err)
         if self.stage == "pivot":
             dist, bearing = self._to_pivot(pose_err)
             if dist > cfg.pivot_tol_m:
-                facing = (
-                    bearing
-                    if abs(bearing) <= math.pi / 2
-                    else math.remainder(bearing - math.pi, 2 * math.pi)
-                )
+                facing = self._facing(bearing)
+                if self.facing and abs(facing) > math.radians(10.0):
+                    # planned: turn on the spot first, as the plan predicted the view for
+                    return np.array([0.0, cfg.gain_alpha * facing])
+                self.facing = False
                 return np.array(
                     [cfg.gain_distance * dist * math.cos(bearing), cfg.gain_alpha * facing]
                 )
             self.stage = "turn"
         if self.stage == "turn":
-            if abs(phi) > math.radians(2.0):
-                return np.array([0.0, -cfg.gain_alpha * phi])
+            r = turn_remaining(phi, self.sense)
+            if abs(r) > math.radians(2.0):
+                return np.array([0.0, cfg.gain_alpha * r])
             self.stage = "polar"
         e, alpha, _ = polar_coordinates(*(float(a) for a in pose_err))
         if e > cfg.position_deadband_m:
@@ -225,15 +358,26 @@ class PostureLaw:
             return np.array([-v, w])
         return posture_law(pose_err, cfg)
 
+    def _facing(self, bearing: float) -> float:
+        """The heading change that points the robot's front (or its back) at the pivot."""
+        forwards = self.drive_forwards
+        if forwards is None:
+            forwards = abs(bearing) <= math.pi / 2
+        return bearing if forwards else math.remainder(bearing - math.pi, 2 * math.pi)
+
     def progress_value(self, pose_err: np.ndarray) -> float:
         """What the current stage decreases, scaled so that every value of a stage lies
         below every value of the stage before (a stage change is progress) while the
-        relative fall within a stage is that stage's own: 1e6 × the distance to the pivot
-        (m, ≥ ``pivot_tol_m``), then 1e3 × |φ| (rad, ≥ 2°), then Aicardi's V (< 13)."""
+        relative fall within a stage is that stage's own: planned, 1e7 × the heading change
+        left to face the pivot (rad, ≥ 10°); 1e6 × the distance to the pivot (m, ≥
+        ``pivot_tol_m``), then 1e3 × the turn left (rad, ≥ 2°), then Aicardi's V (< 13)."""
         if self.stage == "pivot":
-            return 1e6 * self._to_pivot(pose_err)[0]
+            dist, bearing = self._to_pivot(pose_err)
+            if self.facing:
+                return 1e7 * abs(self._facing(bearing))
+            return 1e6 * dist
         if self.stage == "turn":
-            return 1e3 * abs(math.remainder(float(pose_err[2]), 2 * math.pi))
+            return 1e3 * abs(turn_remaining(float(pose_err[2]), self.sense))
         return lyapunov(_reversed(pose_err) if self.backwards else pose_err, self.cfg)
 
 

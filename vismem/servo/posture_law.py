@@ -17,7 +17,14 @@ import numpy as np
 
 from vismem.control import decompose_with_normal
 from vismem.geometry import euclidean_from_pixel
-from vismem.posture import PostureConfig, PostureConvergence, PostureLaw, floor_normal, planar_error
+from vismem.posture import (
+    GoalView,
+    PostureConfig,
+    PostureConvergence,
+    PostureLaw,
+    floor_normal,
+    planar_error,
+)
 from vismem.servo.final_law import FinalLaw, FinalLawConfig, FinalStep
 from vismem.servo.perception import H_NONE, PerceptionRecord, plane_tilt_deg
 
@@ -69,6 +76,13 @@ class PostureFinalLaw(FinalLaw):
         self._u = np.zeros(self.J_s.shape[1])
         if per.H_src[N] == H_NONE or nN < 4:
             return FinalStep(np.zeros(6), math.nan, math.nan, math.nan, nN, lost=True)
+        if self.law.view is None:
+            # ψN's points as the robot's camera would see them (the turning round keeps them
+            # in view): ψN's pixels, the mount, the intrinsics and C_free, no simulator
+            pts = per.pts
+            self.law.view = GoalView(
+                pts.uv(N, pts.img_g[N]), pts.K_path[N], self.b_T_c, per.K, per.C_free
+            )
         H = euclidean_from_pixel(per.G[N], per.K, per.pts.K_path[N])
         R, t_over_d = decompose_with_normal(H, self.n_floor)
         err = planar_error(R, t_over_d, self.d_hat, self.b_T_c)
