@@ -11,6 +11,7 @@ import pytest
 from vismem.control import decompose_with_normal
 from vismem.geometry import decompose_homography, homography_from_pose, pose_inv, twist_exp
 from vismem.posture import (
+    GoalView,
     PostureConfig,
     PostureConvergence,
     PostureLaw,
@@ -239,16 +240,19 @@ def test_planar_error_from_the_homography_is_the_true_relative_pose():
 
 
 def _servo_posture(
-    cfg_robot, cfg_law, start, goal, noise=0.0, rng=None, max_steps=3000, smart=True
+    cfg_robot, cfg_law, start, goal, noise=0.0, rng=None, max_steps=3000, smart=True, view=None
 ):
     """The posture law on the pose decomposed from t_H_N (plus optional noise on H);
-    ``smart=False``: Aicardi's law alone (no turn-first, forward only)."""
+    ``smart=False``: Aicardi's law alone (no turn-first, forward only); ``view``: the
+    :class:`GoalView` that plans the turning round, and ``_servo_posture.fewest_seen`` the
+    fewest of its points the true camera had in C_free."""
     robot = UnicycleRobot(cfg_robot)
     robot.set_pose(*start)
     w_T_cd = robot.camera_pose(goal)
     conv = PostureConvergence(cfg_law)
-    law = PostureLaw(cfg_law, tuple(robot.b_T_c[:2, 3]))
+    law = PostureLaw(cfg_law, tuple(robot.b_T_c[:2, 3]), view)
     dt = 0.04
+    fewest = math.inf
     us = []
     camera_excursion = 0.0
     steps = max_steps
@@ -256,6 +260,8 @@ def _servo_posture(
         camera_excursion = max(
             camera_excursion, float(np.linalg.norm(robot.w_T_c[:2, 3] - w_T_cd[:2, 3]))
         )
+        if view is not None:
+            fewest = min(fewest, _seen(robot.w_T_c, pose_inv(planar_pose(*goal)), view))
         H, n_N = _t_H_N(robot, robot.w_T_c, w_T_cd)
         if noise:
             H = H + rng.normal(0.0, noise, (3, 3))
@@ -267,6 +273,7 @@ def _servo_posture(
         robot.step(law.command(err) if smart else posture_law(err, cfg_law), dt)
         us.append(robot.u.copy())
     _servo_posture.camera_excursion = camera_excursion
+    _servo_posture.fewest_seen = fewest
     return robot, steps, us
 
 
@@ -357,3 +364,44 @@ def test_turning_first_keeps_the_camera_near_the_desired_view():
     assert steps < 3000 and smart <= 2 * a + 0.01
     _servo_posture(cfg, PostureConfig(), start, goal, smart=False)
     assert _servo_posture.camera_excursion > 1.5 * smart
+
+
+K_MOBILE = np.array([[600.0, 0.0, 319.5], [0.0, 600.0, 239.5], [0.0, 0.0, 1.0]])
+C_FREE = (40.0, 599.0, 40.0, 439.0)
+
+
+def _seen(w_T_c: np.ndarray, g_T_w: np.ndarray, view: GoalView) -> int:
+    """ψN's floor points (goal frame) inside C_free of the true camera w_T_c, projected
+    directly (not through GoalView.count, which it checks)."""
+    P = np.c_[view.points, np.zeros(len(view.points)), np.ones(len(view.points))]
+    c = (pose_inv(g_T_w @ w_T_c) @ P.T)[:3]
+    u, v = K_MOBILE[:2] @ (c / c[2])
+    inside = (c[2] > 0) & (u >= C_FREE[0]) & (u <= C_FREE[1]) & (v >= C_FREE[2]) & (v <= C_FREE[3])
+    return int(inside.sum())
+
+
+def test_the_planned_turning_round_keeps_the_desired_views_points_in_view():
+    """Measured on seed 1 of the mobile batch: ψN's points all on its left third (one photo),
+    the robot 17 cm from the goal facing 155° away. Turning round below the desired camera
+    the short way took all but a few of them out of C_free (the run was lost); the plan on
+    ψN's points (pivot on the goal's line, drive direction, the turn's sense) keeps enough of
+    them in view all along (measured: 97 of the 216 against 18), and still converges."""
+    cfg = UnicycleConfig(camera_forward_m=0.08, track_width_m=0.16, max_speed_mps=0.05,
+                         max_turn_rate_deg_s=30.0, max_wheel_speed_mps=0.07)  # fmt: skip
+    robot = UnicycleRobot(cfg)
+    uu, vv = np.meshgrid(np.linspace(10, 270, 14), np.linspace(80, 470, 20))
+    view = GoalView(np.c_[uu.ravel(), vv.ravel()], K_MOBILE, robot.b_T_c, K_MOBILE, C_FREE)
+    goal = np.array([0.3, -0.2, 1.0])
+    start_g = np.array([0.098, 0.140, math.radians(-155.5)])  # in the goal's frame
+    start = planar_pose_of(planar_pose(*goal) @ planar_pose(*start_g))
+    at_goal = view.count(np.zeros((1, 3)))[0]
+    assert at_goal == _seen(robot.camera_pose(goal), pose_inv(planar_pose(*goal)), view)
+    law = PostureConfig()
+    r, steps, _ = _servo_posture(cfg, law, start, goal, view=view)
+    planned = _servo_posture.fewest_seen
+    e = planar_pose_of(pose_inv(planar_pose(*goal)) @ r.w_T_b)
+    assert steps < 3000 and math.hypot(e[0], e[1]) <= law.tol_m * 1.01
+    assert abs(math.degrees(e[2])) <= law.tol_deg * 1.01
+    _servo_posture(cfg, PostureConfig(plan_view=False), start, goal, view=view)
+    unplanned = _servo_posture.fewest_seen
+    assert planned >= 0.3 * at_goal and planned >= 3 * unplanned, (planned, unplanned, at_goal)
