@@ -16,8 +16,9 @@ cues, applied by build-graph after every pair is verified, tell them apart:
    two views of one place that also see a repeated photo have their true relation too.
 2. **Loop consistency** (:func:`loop_consistency`), for what the first cannot see (bare
    surroundings): cycles of three or four accepted edges, whose composed homography is
-   checked on each edge's own inliers that every image of the cycle sees; a cycle found
-   inconsistent on any edge's points counts against each of its edges. The relations the
+   checked on each edge's own inliers that every image of the cycle sees; a consistent
+   test counts for each edge of the cycle, an inconsistent one against each edge whose
+   inlier hull its points crossed (elsewhere an edge is only extrapolated). The relations the
    first check refuted count too: two accepted edges i – k – j whose composition
    reproduces a refuted relation of (i, j) form an inconsistent "cycle" — false edges
    from repeated content that agree with each other (short cycles see only their
@@ -127,8 +128,9 @@ class GraphChecksConfig:
             parts.append(
                 f"loop consistency: cycles of 3 to {self.loop_max_length} edges, consistent "
                 f"when the composed homography moves the inliers of each edge seen by every "
-                f"image of the cycle by <= {self.loop_error_px:g} px (median), the verdict "
-                "shared by its edges; two edges composing to a relation the conflicting check "
+                f"image of the cycle by <= {self.loop_error_px:g} px (median), counted for "
+                "each of its edges (inconsistent: each whose inlier hull the points crossed); "
+                "two edges composing to a relation the conflicting check "
                 f"refuted (within {self.loop_error_px:g} px on its inliers) an inconsistent "
                 f"cycle; rejected with >= {self.loop_min_cycles} "
                 f"inconsistent cycles whose other edges are each confirmed by a consistent "
@@ -265,6 +267,16 @@ def _inside(uv: np.ndarray, size: tuple[int, int]) -> np.ndarray:
     return (uv[:, 0] >= 0) & (uv[:, 0] <= w - 1) & (uv[:, 1] >= 0) & (uv[:, 1] <= h - 1)
 
 
+def _in_convex(hull: np.ndarray, uv: np.ndarray) -> np.ndarray:
+    """Which points lie in the convex polygon ``hull`` (vertices in order, either way)."""
+    if len(hull) < 3:
+        return np.zeros(len(uv), bool)
+    edge = np.roll(hull, -1, axis=0) - hull
+    rel = uv[:, None, :] - hull[None, :, :]
+    cross = edge[None, :, 0] * rel[:, :, 1] - edge[None, :, 1] * rel[:, :, 0]
+    return (cross >= 0).all(axis=1) | (cross <= 0).all(axis=1)
+
+
 def _cycles(adj: dict[int, set], i: int, j: int, max_len: int) -> list[list[int]]:
     """Paths i → … → j of 2 or 3 edges avoiding the direct edge: with it, the cycles."""
     out = [[i, k, j] for k in sorted(adj[i] & adj[j])]
@@ -304,9 +316,19 @@ def loop_consistency(
     for e in edges:
         adj.setdefault(e.i, set()).add(e.j)
         adj.setdefault(e.j, set()).add(e.i)
-    # records[e] = [(other edge ids, consistent)] for each cycle through e tested on e's points
-    # (then shared by every edge of the cycle, below)
-    records: list[list[tuple[frozenset, bool]]] = [[] for _ in range(E)]
+    # each edge's support in each of its images: the convex hull of its inliers there
+    support: dict[tuple[int, int], np.ndarray] = {}
+
+    def supports(m: int, image: int, uv: np.ndarray) -> np.ndarray:
+        if (m, image) not in support:
+            e = edges[m]
+            pts = e.uv_i if image == e.i else e.uv_j
+            support[(m, image)] = cv2.convexHull(np.asarray(pts, np.float32)).reshape(-1, 2)
+        return _in_convex(support[(m, image)].astype(np.float64), uv)
+
+    # tests[cycle's edges] = [(edges whose support the tested points crossed, consistent)]:
+    # each cycle through an edge tested on that edge's points that every image sees
+    tests: dict[frozenset, list[tuple[frozenset, bool]]] = {}
     for k, e in enumerate(progress(edges, "check loops")):
         cycles = _cycles(adj, e.i, e.j, cfg.loop_max_length)
         weight = [
@@ -319,17 +341,19 @@ def loop_consistency(
         for c in [cycles[t] for t in np.argsort(weight, kind="stable")[: cfg.loop_max_cycles]]:
             # the edge's points of j carried back along the cycle into i: j → … → i
             uv, seen = e.uv_j, np.ones(len(e.uv_j), bool)
+            crossed = []
             for a, b in zip(c[::-1][:-1], c[::-1][1:], strict=True):
+                m = where[(min(a, b), max(a, b))]
+                crossed.append((m, supports(m, a, uv)))
                 uv = apply_homography(_G(edges, where, b, a), uv)
                 if b != e.i:
                     seen &= _inside(uv, sizes[b])
             if seen.sum() < cfg.loop_min_points:
                 continue
             err = np.linalg.norm(uv[seen] - e.uv_i[seen], axis=1)
-            others = frozenset(
-                where[(min(a, b), max(a, b))] for a, b in zip(c[:-1], c[1:], strict=True)
-            )
-            records[k].append((others, bool(np.median(err) <= cfg.loop_error_px)))
+            key = frozenset(m for m, _ in crossed) | {k}
+            covered = frozenset(m for m, inside in crossed if inside[seen].mean() >= 0.5) | {k}
+            tests.setdefault(key, []).append((covered, bool(np.median(err) <= cfg.loop_error_px)))
     # a pair the conflicting-observation check refuted is evidence against the paths of two
     # accepted edges whose composition reproduces its relation (on its own inliers, which
     # both of its images see): such a path says what the images showed false
@@ -337,20 +361,23 @@ def loop_consistency(
         for k in sorted(adj.get(r.i, set()) & adj.get(r.j, set())):
             uv = apply_homography(_G(edges, where, r.i, k) @ _G(edges, where, k, r.j), r.uv_j)
             if np.median(np.linalg.norm(uv - r.uv_i, axis=1)) <= cfg.loop_error_px:
-                a, b = where[(min(r.i, k), max(r.i, k))], where[(min(k, r.j), max(k, r.j))]
-                records[a].append((frozenset({b}), False))
-    # a cycle's composition is the identity or it is not, whichever edge's points showed it
-    # (an edge's points often leave the frames of a cycle that another edge's stay in): its
-    # verdict, inconsistent if any test says so, counts for each of its edges
-    verdict: dict[frozenset, bool] = {}
-    for k in range(E):
-        for o, good in records[k]:
-            key = o | {k}
-            verdict[key] = verdict.get(key, True) and good
-    records = [[] for _ in range(E)]
-    for key, good in verdict.items():
-        for k in sorted(key):
-            records[k].append((key - {k}, good))
+                pair = frozenset(
+                    {where[(min(r.i, k), max(r.i, k))], where[(min(k, r.j), max(k, r.j))]}
+                )
+                tests.setdefault(pair, []).append((pair, False))
+    # a cycle's composition is the identity or it is not, whichever edge's points show it (an
+    # edge's points often leave the frames of a cycle that another edge's stay in): a
+    # consistent test counts for each of its edges, an inconsistent one against each edge
+    # whose support (inlier hull) its points crossed; elsewhere a true homography is only
+    # extrapolated, and a thin overlap's may be off by more than loop_error_px there.
+    # records[e] = [(the cycle's other edges, consistent)]
+    records: list[list[tuple[frozenset, bool]]] = [[] for _ in range(E)]
+    for key, results in tests.items():
+        for m in sorted(key):
+            if any(not good and m in cov for cov, good in results):
+                records[m].append((key - {m}, False))
+            elif any(good for _, good in results):
+                records[m].append((key - {m}, True))
     tested = np.array([len(r) for r in records], np.int64)
     active = np.ones(E, bool)
     rejected: list[int] = []
