@@ -262,8 +262,14 @@ def test_refuted_relations_break_a_consistent_cluster_of_false_edges(rng):
     edges, and only they, are rejected."""
     from vismem.graph_checks import loop_consistency
 
-    left = [look_down_pose(p, yaw_deg=y) for p, y in
-            [((-0.32, 0.0, 0.3), 2.0), ((-0.26, 0.03, 0.3), -3.0), ((-0.29, -0.04, 0.3), 1.0)]]
+    left = [
+        look_down_pose(p, yaw_deg=y)
+        for p, y in [
+            ((-0.32, 0.0, 0.3), 2.0),
+            ((-0.26, 0.03, 0.3), -3.0),
+            ((-0.29, -0.04, 0.3), 1.0),
+        ]
+    ]
     right = [look_down_pose(p, yaw_deg=y) for p, y in
              [((0.28, 0.0, 0.3), 0.0), ((0.33, 0.02, 0.3), 4.0), ((0.30, -0.05, 0.3), -2.0),
               ((0.25, 0.04, 0.3), 3.0)]]  # fmt: skip
@@ -317,10 +323,36 @@ def test_few_windows_outside_conflict_only_when_significant():
     assert cfg.conflict_min_windows > 8
     assert Agreement(inside=1.0, outside=0.2, n_inside=20, n_outside=5).conflicting(cfg)
     assert not Agreement(inside=1.0, outside=0.75, n_inside=1, n_outside=8).conflicting(cfg)
-    assert not Agreement(inside=float("nan"), outside=0.0, n_inside=0, n_outside=8).conflicting(
-        cfg
-    )
+    assert not Agreement(inside=float("nan"), outside=0.0, n_inside=0, n_outside=8).conflicting(cfg)
     # as much disagreement inside as outside: the repeated photo's own region is as bad
     assert not Agreement(inside=0.2, outside=0.2, n_inside=20, n_outside=5).conflicting(cfg)
     off = GraphChecksConfig(conflict_alpha=0.0)
     assert not Agreement(inside=1.0, outside=0.2, n_inside=20, n_outside=5).conflicting(off)
+
+
+def test_loops_judge_an_edge_only_where_its_inliers_are(rng):
+    """A true edge that matched on one small patch (a thin overlap): its homography is right
+    there (≤ 3 px) but, extrapolated across the frame, 40 px off. Cycles tested on other
+    edges' points that cross the frame away from the patch are inconsistent, and would
+    reject it; they are not held against it (its support is the hull of its inliers), so
+    it stays, and so does every other edge."""
+    views = _grid_views()
+    pairs, kps = _exact_pairs(views, rng)
+    r = next(k for k, p in enumerate(pairs) if p[1] == p[0] + 1)
+    i, j, G = pairs[r][:3]
+    c = np.array([320.0, 240.0])
+    patch = c + rng.uniform(-50, 50, (30, 2))
+    T = np.array([[1, 0, -c[0]], [0, 1, -c[1]], [0, 0, 1.0]])
+    G_patch = G @ np.linalg.inv(T) @ np.array([[1, 0, 0], [0, 1, 0], [4e-4, 4e-4, 1]]) @ T
+    near = np.linalg.norm(apply_homography(G_patch, patch) - apply_homography(G, patch), axis=1)
+    far = np.array([[570.0, 390.0]])
+    off = np.linalg.norm(apply_homography(G_patch, far) - apply_homography(G, far))
+    assert near.max() <= 3.0 and off > 5 * GraphChecksConfig().loop_error_px
+    n_i, n_j = len(kps[i]), len(kps[j])
+    kps[i] = np.vstack([kps[i], apply_homography(G_patch, patch)])
+    kps[j] = np.vstack([kps[j], patch])
+    idx = np.column_stack([np.arange(30) + n_i, np.arange(30) + n_j])
+    pairs[r] = (i, j, G_patch, idx, True, "accepted")
+    res = check_edges(pairs, None, lambda k: kps[k], [SIZE] * len(views), _loops_only())
+    assert res.accepted.all()
+    assert res.loops_consistent[r] > 0 and res.loops_contradicting[r] == 0
