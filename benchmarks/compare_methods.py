@@ -243,29 +243,30 @@ def controller_for(spec: Spec, cfg, path, K):
 # --- dispatch --------------------------------------------------------------------------------
 
 
-def dispatch(fn, items: list, jobs: int, on_result=None) -> list:
-    """``[fn(x) for x in items]`` over ``jobs`` processes, in order (one process: in this one).
-
-    The only place that decides how the work is spread: a batch executor (dask, say) replaces
-    this function. ``on_result(k, result)`` is called as results arrive, in order.
-    """
-    if jobs <= 1 or len(items) <= 1:
-        out = []
-        for k, x in enumerate(items):
-            out.append(fn(x))
-            if on_result:
-                on_result(k, out[-1])
-        return out
-    import multiprocessing
-
-    # spawn: FAISS/OpenMP and pybullet do not survive a fork
-    with multiprocessing.get_context("spawn").Pool(min(jobs, len(items))) as pool:
-        out = []
-        for k, r in enumerate(pool.imap(fn, items, chunksize=1)):
-            out.append(r)
-            if on_result:
-                on_result(k, r)
+def dispatch(fn, items: list, ex, on_result=None) -> list:
+    """``[fn(x) for x in items]`` on the executor ``ex`` (:mod:`vismem.executors`: this
+    process, a local pool or a Dask cluster), in order; ``on_result(k, result)`` is called as
+    results arrive. The only place that decides how the work is spread."""
+    out = []
+    for k, r in enumerate(ex.map(fn, items)):
+        out.append(r)
+        if on_result:
+            on_result(k, r)
     return out
+
+
+def open_executor(kind: str, jobs: int, scheduler: str | None):
+    """The executor of ``--executor``; a Dask cluster's workers get this benchmark's modules
+    (they pickle the tasks' functions by reference to them)."""
+    from vismem.executors import make_executor
+
+    ex = make_executor(kind, jobs, scheduler)
+    if kind == "dask":
+        ex.start()
+        here = Path(__file__).resolve().parent
+        for name in ("batch_servo", "trajectory_measures", "compare_analysis", "compare_methods"):
+            ex.client.upload_file(str(here / f"{name}.py"))
+    return ex
 
 
 # --- one task ------------------------------------------------------------------------------
@@ -463,7 +464,7 @@ def _elsewhere_cpu_s(results: list[dict]) -> float:
 
 
 def select_tasks(
-    ws: Path, counts: dict[str, int], paper: bool, jobs: int, replan: bool = True
+    ws: Path, counts: dict[str, int], paper: bool, ex, replan: bool = True
 ) -> tuple[list[dict], float]:
     """The paper task and the first ``counts[batch]`` accepted seeds of each batch, planned;
     and the CPU time spent in other processes."""
@@ -474,7 +475,7 @@ def select_tasks(
     tried = {b: n for b, n in counts.items()}
     cpu = 0.0
     while items:
-        done = dispatch(select_task, items, jobs)
+        done = dispatch(select_task, items, ex)
         cpu += _elsewhere_cpu_s(done)
         items = []
         for d in done:
@@ -514,6 +515,11 @@ def main(argv: list[str] | None = None) -> Study:
     ap.add_argument("--no-paper", action="store_true", help="leave out the paper task")
     ap.add_argument("--robot", choices=["free", "ur5"], default="free")
     ap.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="processes")
+    ap.add_argument("--executor", choices=["local", "dask"], default="local",
+                    help="where the tasks run (vismem.executors); the rows are the same")
+    ap.add_argument("--scheduler", default=None,
+                    help="with --executor dask: tcp://HOST:PORT of a running scheduler "
+                    "(default: a LocalCluster of --jobs workers)")  # fmt: skip
     ap.add_argument("--variants", default=",".join(DEFAULT_VARIANTS),
                     help="comma-separated: " + ", ".join(VARIANTS)
                     + ", or METHOD+section.key=value[+...]")  # fmt: skip
@@ -564,11 +570,15 @@ def main(argv: list[str] | None = None) -> Study:
         date=datetime.datetime.now().astimezone().strftime("%Y-%m-%d %H:%M %Z"),
         command="make compare" if argv is None and len(sys.argv) == 1
         else "benchmarks/compare_methods.py " + shlex.join(sys.argv[1:] if argv is None else argv),
-        jobs=args.jobs, robot=args.robot, profiles_available=len(have),
+        jobs=args.jobs, executor=args.executor, robot=args.robot,
+        profiles_available=len(have),
     )  # fmt: skip
     t0, c0 = time.perf_counter(), time.process_time()
     counts = {b: n for b, n in (("batch", args.batch_n), ("crossing", args.crossing_n)) if n > 0}
-    with tempfile.TemporaryDirectory(prefix="vismem-compare-") as tmp:
+    with (
+        tempfile.TemporaryDirectory(prefix="vismem-compare-") as tmp,
+        open_executor(args.executor, args.jobs, args.scheduler) as ex,
+    ):
         ws = (args.workspace or Path(tmp) / "ws").resolve()
         if not (ws / "index.h5").exists():
             _log(f"building the base in {ws} …")
@@ -577,7 +587,7 @@ def main(argv: list[str] | None = None) -> Study:
             tasks, select_cpu = planned_tasks(ws, counts, not args.no_paper), 0.0
         else:
             tasks, select_cpu = select_tasks(
-                ws, counts, not args.no_paper, args.jobs, replan=args.workspace is None
+                ws, counts, not args.no_paper, ex, replan=args.workspace is None
             )
         _log(f"{len(tasks)} tasks planned in {time.perf_counter() - t0:.0f} s; "
              f"{len(plan.runs())} runs each")  # fmt: skip
@@ -597,7 +607,7 @@ def main(argv: list[str] | None = None) -> Study:
             _log(f"[{k + 1}/{len(items)}] {items[k]['batch']} {items[k]['task_name']}: "
                  f"{r['wall_s']:.0f} s{what}")  # fmt: skip
 
-        done = dispatch(run_task, items, args.jobs, progress)
+        done = dispatch(run_task, items, ex, progress)
     rows = [x for r in done for x in r["rows"]]
     info.update(
         wall_s=time.perf_counter() - t0,

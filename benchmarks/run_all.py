@@ -29,6 +29,7 @@ def plan(full: bool, big: bool) -> list[list[str]]:
         ["bench_scale.py", "--sizes", "100,400,1600" if full else "100,400"]
         + (["--big"] if big else []),
         ["bench_retrieval.py", "--sizes", "1e5,1e6,1e7" if full else "1e5,1e6"],
+        ["bench_batch_methods.py"],
     ]
     if full:
         runs += [["dask_lost_worker.py"], ["batch_servo.py"], ["bench_repeated.py"]]
