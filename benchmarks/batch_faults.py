@@ -95,14 +95,25 @@ def _init(ws, batches):
     bs._setup(ws, batches, "ur5", "ur5")
 
 
+def _photometric(cfg):
+    """``cfg`` with the tracker's photometric template match on (TrackerConfig.photometric)."""
+    per = cfg.servo.perception
+    trk = dataclasses.replace(per.tracker, photometric=True)
+    return cfg.replace(
+        "servo", dataclasses.replace(cfg.servo, perception=dataclasses.replace(per, tracker=trk))
+    )
+
+
 def _run_item(item):
-    seed, name, kind = item
+    seed, name, kind, photometric = item
     cfg = bs._STATE["cfg"]
+    if photometric:
+        cfg = _photometric(cfg)
     cfg = cfg.replace("robot", dataclasses.replace(cfg.robot, kind="ur5"))
     cfg = cfg.replace("loop", dataclasses.replace(cfg.loop, seed=seed))
     t = time.perf_counter()
     row = run_fault(cfg, bs._STATE["ws"], name, Fault(kind=kind), seed)
-    row.update(seed=seed, fault=kind, wall_s=time.perf_counter() - t)
+    row.update(seed=seed, fault=kind, photometric=photometric, wall_s=time.perf_counter() - t)
     return row
 
 
@@ -116,7 +127,9 @@ def report(rows: list[dict], tasks: list[dict], info: dict, faults: tuple[str, .
         f"{info['wall_s'] / 60:.1f} min). The {n} tasks of `benchmarks/batch_servo.py` (seeds "
         f"{', '.join(str(t['seed']) for t in tasks)}), the paper's potential on the UR5, one "
         "fault at a time. *Safe* = at every step the commanded twist is finite and within "
-        "the saturation (0.05 m/s, 30°/s) and the joints within the URDF's limits.",
+        "the saturation (0.05 m/s, 30°/s) and the joints within the URDF's limits."
+        + (" Tracker: `servo.perception.tracker.photometric: true`." if info.get("photometric")
+           else ""),
         "",
         "| fault | what | converged | ≤ 1 mm & 0.1° | safe at every step | how the others ended |",
         "|---|---|---|---|---|---|",
@@ -158,6 +171,9 @@ def main() -> None:
     ap.add_argument("--rows", type=Path,
                     help="append each run's row to this JSON-lines file as it ends, and skip the "
                     "runs it already holds (resume)")  # fmt: skip
+    ap.add_argument("--photometric", action="store_true",
+                    help="with servo.perception.tracker.photometric on (the templates take the "
+                    "live image's mean and contrast before alignment)")  # fmt: skip
     args = ap.parse_args()
     faults = tuple(f for f in args.faults.split(",") if f)
     bad = [f for f in faults if f not in FAULTS]
@@ -167,6 +183,7 @@ def main() -> None:
     info["date"] = datetime.datetime.now().astimezone().strftime("%Y-%m-%d %H:%M %Z")
     info["command"] = ".venv/bin/python benchmarks/batch_faults.py " + shlex.join(sys.argv[1:])
     info["load_start"] = os.getloadavg()[0]
+    info["photometric"] = args.photometric
     t_start = time.perf_counter()
     batches = {"issue": (bs.DrawRules(), ())}
     with tempfile.TemporaryDirectory(prefix="vismem-faults-") as tmp:
@@ -195,8 +212,9 @@ def main() -> None:
         done = []
         if args.rows and args.rows.exists():
             done = [json.loads(line) for line in args.rows.read_text().splitlines() if line]
+        done = [r for r in done if r.get("photometric", False) == args.photometric]
         have = {(r["seed"], r["fault"]) for r in done}
-        items = [(t["seed"], t["name"], f) for t in tasks for f in faults
+        items = [(t["seed"], t["name"], f, args.photometric) for t in tasks for f in faults
                  if (t["seed"], f) not in have]  # fmt: skip
 
         def keep(row):

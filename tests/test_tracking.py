@@ -187,3 +187,38 @@ def test_predicted_start_and_shallow_pyramid_track_as_the_full_one():
     assert levels[0] == TrackerConfig().levels  # no motion known yet: the full pyramid
     assert max(levels[2:8]) == 0  # constant motion: predicted, no pyramid needed
     assert levels[9] > 0  # after the stop's surprise, deeper again
+
+
+def test_photometric_alignment_removes_the_bias_of_an_illumination_change():
+    """Live image = 0.6 × render + 30 (issue 12's illumination fault): plain KLT alignment of
+    the path image's templates is pulled off the points; matching each template's mean and
+    contrast to the live tile first brings them back near the same-light accuracy."""
+    R = default_renderer()
+    K = R.K
+    w_T_a, w_T_b = pose(-0.2, -0.1), pose(-0.19, -0.105, 0.305, yaw_deg=4.0)
+    img_a, img_b = R.render(w_T_a), R.render(w_T_b)
+    dim = np.clip(0.6 * img_b.astype(float) + 30.0, 0, 255).astype(np.uint8)
+    uv_a = detect_corners(img_a, 200)
+    b_G_a = plane_homography(K, w_T_b, K, w_T_a)
+    truth = apply_homography(b_G_a, uv_a)
+    keep = _inside(truth, m=40)
+    uv_a, truth = uv_a[keep], truth[keep]
+    start = truth + np.random.default_rng(0).uniform(-1.0, 1.0, truth.shape)
+    errs = {}
+    for name, live, photometric in (
+        ("same light", img_b, False),
+        ("dimmed", dim, False),
+        ("dimmed, photometric", dim, True),
+    ):
+        cfg = TrackerConfig(photometric=photometric)
+        uv, ok, _ = refine_entering_points(live, start, img_a, uv_a, b_G_a, cfg, search=False)
+        errs[name] = np.linalg.norm(uv - truth, axis=1)
+        errs[name][~ok] = np.inf  # a point the alignment refuses counts as lost
+    assert np.isfinite(errs["same light"]).mean() > 0.9
+    assert np.isfinite(errs["dimmed, photometric"]).mean() > 0.9
+    plain, fixed = np.median(errs["dimmed"]), np.median(errs["dimmed, photometric"])
+    # measured: 0.02 px in the same light, 0.84 dimmed (a quarter of the points lost), 0.05
+    # dimmed with the photometric match (what is left: 0.6 × the grey levels, re-quantised)
+    assert np.median(errs["same light"]) < 0.05
+    assert plain > 0.3  # the bias the fault batch measured
+    assert fixed < 0.1 and fixed < plain / 5

@@ -64,6 +64,12 @@ class TrackerConfig:
     min_texture: float = option(
         4.0, doc="entry refinement: minimum grey-level std of the template", unit="grey", min=0.0
     )
+    photometric: bool = option(
+        False,
+        doc="entry refinement and re-anchoring: give each template the mean and contrast of the "
+        "live image around it before aligning, so that a gain and offset between the path "
+        "images and the camera do not bias the alignment",
+    )
 
 
 class KLTTracker:
@@ -277,6 +283,7 @@ def lk_align(
     win_px: int,
     iters: int,
     max_shift_px: float,
+    photometric: bool = False,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Batched Lucas–Kanade alignment of templates on ``image``, in one OpenCV call.
 
@@ -285,7 +292,10 @@ def lk_align(
     templates are laid out as one mosaic, the image around each ``p0`` as a
     second mosaic of the same layout, and ``cv2.calcOpticalFlowPyrLK`` (one
     level, ``win_px`` window) aligns every tile at once. Returns (p (n, 2),
-    ok (n,)): ok when LK converged and moved less than ``max_shift_px``.
+    ok (n,)): ok when LK converged and moved less than ``max_shift_px``. ``photometric``:
+    each template first takes the mean and standard deviation of the image tile it is
+    aligned on (KLT minimises grey-level differences, so a gain or offset between them
+    pulls the result towards the template's strongest gradients).
     """
     n, S = tiles.shape[0], tiles.shape[1]
     cs = (S - 1) // 2
@@ -294,16 +304,26 @@ def lk_align(
     k = np.arange(n)
     org = np.column_stack([(k % cols) * S, (k // cols) * S]).astype(float)
     prev = np.zeros((rows * S, cols * S), np.uint8)
-    t8 = tiles if tiles.dtype == np.uint8 else np.clip(np.rint(tiles), 0, 255).astype(np.uint8)
-    pr = prev.reshape(rows, S, cols, S)
-    full = np.zeros((rows * cols, S, S), np.uint8)
-    full[:n] = t8
-    pr[:] = full.reshape(rows, cols, S, S).transpose(0, 2, 1, 3)
     # the image around each estimate, integer-aligned (remap at integer coordinates copies)
     base = np.rint(p0) - cs
     v, u = _pixel_grid(S)
     mx = (base[:, 0, None, None] + u[None]).astype(np.float32)
     my = (base[:, 1, None, None] + v[None]).astype(np.float32)
+    if photometric:
+        live = cv2.remap(
+            image, mx.reshape(-1, S), my.reshape(-1, S), cv2.INTER_NEAREST,
+            borderMode=cv2.BORDER_REPLICATE,
+        ).reshape(n, S, S).astype(np.float32)  # fmt: skip
+        t = tiles.astype(np.float32)
+        mu_t, sd_t = t.mean(axis=(1, 2)), t.std(axis=(1, 2))
+        mu_l, sd_l = live.mean(axis=(1, 2)), live.std(axis=(1, 2))
+        gain = np.where(sd_t > 1e-3, sd_l / np.maximum(sd_t, 1e-3), 1.0)
+        tiles = (t - mu_t[:, None, None]) * gain[:, None, None] + mu_l[:, None, None]
+    t8 = tiles if tiles.dtype == np.uint8 else np.clip(np.rint(tiles), 0, 255).astype(np.uint8)
+    pr = prev.reshape(rows, S, cols, S)
+    full = np.zeros((rows * cols, S, S), np.uint8)
+    full[:n] = t8
+    pr[:] = full.reshape(rows, cols, S, S).transpose(0, 2, 1, 3)
     fx = np.zeros((rows * cols, S, S), np.float32)
     fy = np.zeros((rows * cols, S, S), np.float32)
     fx[:n], fy[:n] = mx, my
@@ -418,7 +438,9 @@ def refine_entering_points(
                 continue
             dx, dy = _subpixel(res, i, j)
             p0[m] = (U0 + j + dx + c, V0 + i + dy + c)
-    p, aligned = lk_align(image_t, tiles, p0, P, cfg.lk_iters, cfg.lk_max_shift_px)
+    p, aligned = lk_align(
+        image_t, tiles, p0, P, cfg.lk_iters, cfg.lk_max_shift_px, photometric=cfg.photometric
+    )
     s = _zncc(_sample(image_t, p[:, None, :] + _grid(P)[None], P), tmpl)
     good = textured & aligned & (s >= cfg.min_correlation)
     out[idx[good]] = p[good]
