@@ -50,8 +50,18 @@ def vismem(
         os.chmod(full_env["MPLCONFIGDIR"], 0o777)
     return subprocess.run(
         cmd, capture_output=True, text=True, timeout=timeout, env=full_env, cwd=cwd,
-        errors="backslashreplace",
+        errors="backslashreplace", preexec_fn=_default_sigint,
     )  # fmt: skip
+
+
+def _default_sigint() -> None:
+    """In the child, before exec: Ctrl-C's default disposition. A test runner started as a
+    background job of a non-interactive shell (``cmd &``, as CI scripts do) inherits SIGINT
+    ignored, and Python then never turns SIGINT into KeyboardInterrupt: the Ctrl-C tests
+    would test the shell, not vismem."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
 def flat(text: str) -> str:
