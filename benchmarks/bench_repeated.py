@@ -87,6 +87,19 @@ def _checks(conflicting: bool, loops: bool):
     return GraphChecksConfig(conflicting=conflicting, loops=loops)
 
 
+def build_off_and_on(cfg, ws_off: Path, ws_on: Path) -> None:
+    """The base of ``cfg`` captured in ``ws_off`` and its graph built there with both checks
+    off, then in ``ws_on`` (sharing the base and features by hard links) with ``cfg``'s own."""
+    from vismem.stages import build_graph, capture_base
+
+    capture_base.run_simulated(cfg, ws_off)
+    build_graph.run(cfg.replace("graph_checks", _checks(False, False)), ws_off)
+    ws_on.mkdir()
+    for f in ("base.h5", "features.h5"):
+        os.link(ws_off / f, ws_on / f)
+    build_graph.run(cfg, ws_on)
+
+
 def score_edges(base, names, feats, photos, G, inliers, accepted, pairs_ij):
     """(true edges, false edges, recall over pairs sharing > 5 % photographed area)."""
     from vismem.sim.repeated import edge_truth, shared_photo_fraction
@@ -311,7 +324,6 @@ def bench_tiled_base(tmp: Path, n: int = 100) -> None:
     from bench_graph_index import tiled_scene
 
     from vismem.config import load_config
-    from vismem.stages import build_graph, capture_base
 
     side = int(round(np.sqrt(n)))
     extent = 0.06 * (side - 1)
@@ -324,12 +336,7 @@ def bench_tiled_base(tmp: Path, n: int = 100) -> None:
         "graph", dataclasses.replace(cfg.graph, pairs="retrieval")
     )
     ws_off, ws_on = tmp / "tiled_off", tmp / "tiled_on"
-    capture_base.run_simulated(cfg, ws_off)
-    build_graph.run(cfg.replace("graph_checks", _checks(False, False)), ws_off)
-    ws_on.mkdir()
-    for f in ("base.h5", "features.h5"):
-        os.link(ws_off / f, ws_on / f)
-    build_graph.run(cfg, ws_on)
+    build_off_and_on(cfg, ws_off, ws_on)
     out(f"## bench_graph_index.py's tiled scene ({n} views, retrieval pairs)")
     out()
     out("Eight photos cycled over a grid in four orientations: photos repeat, but no two "
@@ -347,16 +354,11 @@ def bench_paper_batch(tmp: Path, n_tasks: int) -> None:
     from vismem.errors import TaskFailed
     from vismem.path_io import read_path
     from vismem.sim.scene import Scene
-    from vismem.stages import build_graph, capture_base, index, plan_path
+    from vismem.stages import index, plan_path
 
     cfg = load_config(PAPER)
     ws_off, ws_on = tmp / "paper_off", tmp / "paper_on"
-    capture_base.run_simulated(cfg, ws_off)
-    build_graph.run(cfg.replace("graph_checks", _checks(False, False)), ws_off)
-    ws_on.mkdir()
-    for f in ("base.h5", "features.h5"):
-        os.link(ws_off / f, ws_on / f)
-    build_graph.run(cfg, ws_on)
+    build_off_and_on(cfg, ws_off, ws_on)
     index.run(cfg, ws_on)
     out("## The paper base (configs/paper.yaml, as benchmarks/batch_servo.py builds it)")
     out()
@@ -400,17 +402,11 @@ def bench_other_bases(tmp: Path) -> None:
     """The mobile robot's bases (benchmarks/batch_mobile.py's grid, route_shortcut.py's
     taught route): photos that do not repeat, so the checks must cost them no edge."""
     from vismem.config import load_config
-    from vismem.stages import build_graph, capture_base
 
     for name in ("mobile.yaml", "mobile-route.yaml"):
         cfg = load_config(ROOT / "configs" / name)
         ws_off, ws_on = tmp / f"{name}_off", tmp / f"{name}_on"
-        capture_base.run_simulated(cfg, ws_off)
-        build_graph.run(cfg.replace("graph_checks", _checks(False, False)), ws_off)
-        ws_on.mkdir()
-        for f in ("base.h5", "features.h5"):
-            os.link(ws_off / f, ws_on / f)
-        build_graph.run(cfg, ws_on)
+        build_off_and_on(cfg, ws_off, ws_on)
         out(f"## The base of configs/{name}")
         out()
         graph_table(ws_off, ws_on, cfg)
