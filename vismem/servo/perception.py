@@ -420,7 +420,8 @@ class Perception:
         self.trk_anchor = np.concatenate([self.trk_anchor, np.full(len(g), self.k)])
         self.trk_fail = np.concatenate([self.trk_fail, np.zeros(len(g), np.int64)])
         # a point that enters moves as the others do: their median displacement
-        v = np.median(self.trk_vel, axis=0) if len(self.trk_vel) else np.zeros(2)
+        predict = self.cfg.tracker.predict_motion and len(self.trk_vel)
+        v = np.median(self.trk_vel, axis=0) if predict else np.zeros(2)
         self.trk_vel = np.concatenate([self.trk_vel, np.tile(v, (len(g), 1))])
         self.tracked_flag[g] = True
 
