@@ -3,6 +3,7 @@ workspace, and the small broken inputs the cases feed it."""
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import os
 import shutil
@@ -121,3 +122,21 @@ def png_header_only(width: int, height: int) -> bytes:
 def can_drop_privileges() -> bool:
     """Root ignores permission bits: a read-only workspace is tested as user nobody."""
     return os.geteuid() == 0 and shutil.which("setpriv") is not None
+
+
+@functools.cache
+def nobody_cannot_run_vismem() -> str:
+    """Why user nobody cannot run vismem from this checkout ("" when it can). A clone under
+    a private folder (``mktemp -d`` makes it 0700) hides the editable install from nobody, and
+    running as root the permission cases can then be tested neither way."""
+    cmd = ["setpriv", "--reuid=65534", "--regid=65534", "--clear-groups",
+           sys.executable, "-c", "import vismem.cli.main"]  # fmt: skip
+    proc = subprocess.run(cmd, capture_output=True, text=True, env={**os.environ, "HOME": "/"})
+    if proc.returncode == 0:
+        return ""
+    last = (proc.stderr.strip().splitlines() or ["no message"])[-1]
+    return (
+        f"running as root, and user nobody (uid 65534) cannot import vismem from {Path.cwd()} "
+        f"({last}): the checkout or its venv is under a folder nobody cannot read, so "
+        "permission bits cannot be tested here"
+    )

@@ -24,6 +24,7 @@ from reliability_support import (
     copy_workspace,
     encoded,
     flat,
+    nobody_cannot_run_vismem,
     png_header_only,
     textured,
     tree_hashes,
@@ -348,6 +349,8 @@ def test_read_only_workspace(tmp_path: Path, paper_workspace: Path):
         ws = copy_workspace(paper_workspace, root / "ws")
         before = tree_hashes(ws)
         if can_drop_privileges():
+            if why := nobody_cannot_run_vismem():
+                pytest.skip(why)
             proc = vismem("index", "-w", ws, "--overwrite", "--json", as_nobody=True)
         else:
             os.chmod(ws, 0o555)
@@ -454,6 +457,8 @@ def test_unreadable_image_under_skip_bad_says_why(tmp_path: Path):
         os.chmod(root / "d", 0o755)
         (root / "d" / "c.png").chmod(0o000)
         argv = ("capture-base", "-w", root / "ws", "--images", root / "d", "--skip-bad", "--json")
+        if can_drop_privileges() and (why := nobody_cannot_run_vismem()):
+            pytest.skip(why)
         proc = vismem(*argv, as_nobody=True) if can_drop_privileges() else vismem(*argv)
         assert proc.returncode == 0, proc.stderr
         err = flat(proc.stderr)
