@@ -356,3 +356,38 @@ def test_loops_judge_an_edge_only_where_its_inliers_are(rng):
     res = check_edges(pairs, None, lambda k: kps[k], [SIZE] * len(views), _loops_only())
     assert res.accepted.all()
     assert res.loops_consistent[r] > 0 and res.loops_contradicting[r] == 0
+
+
+def test_window_statistics_equal_their_definition_at_the_window_centres():
+    """The overlap check reads its windows from tile means and an integral image of the
+    invalid pixels; both must equal the definition: box-filtered statistics and the eroded
+    validity mask, sampled at the window centres (image sizes on and off the window grid)."""
+    import cv2
+
+    from vismem.graph_checks import _tile_stats, _window_clear
+
+    r = np.random.default_rng(3)
+    for h, w, win, reach in ((97, 130, 16, 15), (64, 80, 16, 9), (50, 61, 7, 5)):
+        a = cv2.GaussianBlur(r.uniform(0, 255, (h, w)).astype(np.float32), (0, 0), 2.0)
+        b = 0.5 * a + cv2.GaussianBlur(r.uniform(0, 255, (h, w)).astype(np.float32), (0, 0), 2)
+        cu, cv_ = np.arange(win // 2, w - win // 2, win), np.arange(win // 2, h - win // 2, win)
+        V, U = (x.ravel() for x in np.meshgrid(cv_, cu, indexing="ij"))
+
+        def box(x, win=win, V=V, U=U):
+            return cv2.boxFilter(x, cv2.CV_64F, (win, win), borderType=cv2.BORDER_REFLECT)[V, U]
+
+        a64, b64 = a.astype(np.float64), b.astype(np.float64)
+        sa = np.sqrt(np.maximum(box(a64 * a64) - box(a64) ** 2, 0))
+        sb = np.sqrt(np.maximum(box(b64 * b64) - box(b64) ** 2, 0))
+        ncc = (box(a64 * b64) - box(a64) * box(b64)) / np.maximum(sa * sb, 1e-6)
+        got = [x.ravel() for x in _tile_stats(a, b, win, len(cv_), len(cu))]
+        np.testing.assert_allclose(got[0], sa, rtol=1e-3, atol=1e-3)
+        np.testing.assert_allclose(got[1], sb, rtol=1e-3, atol=1e-3)
+        np.testing.assert_allclose(got[2], ncc, atol=1e-3)
+
+        valid = np.zeros((h, w), np.uint8)
+        quad = np.array([[3, 2], [w - 10, 8], [w - 4, h - 3], [12, h - 20]])
+        cv2.fillConvexPoly(valid, quad, 255)
+        eroded = cv2.erode(valid, np.ones((2 * reach + 1,) * 2, np.uint8), borderValue=0)
+        clear = _window_clear(valid, V, U, reach)
+        assert np.array_equal(clear, eroded[V, U] > 0) and 0 < clear.sum() < len(V)

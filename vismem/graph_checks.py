@@ -180,12 +180,14 @@ class Agreement:
         return bool(fisher_exact(table, alternative="greater")[1] < cfg.conflict_alpha)
 
 
-def _local_stats(a: np.ndarray, b: np.ndarray, w: int):
-    """Windowed means, spreads and ZNCC of two float32 images (box windows of side w)."""
-    box = (w, w)
+def _tile_stats(a: np.ndarray, b: np.ndarray, w: int, ny: int, nx: int):
+    """Spreads and ZNCC of two float32 images in the ny × nx tiles of side w from the
+    top-left corner: the compared windows tile the image, so only their means are needed,
+    not a box filter over every pixel (area resizing by an integer factor is that mean)."""
+    size = (nx, ny)
 
     def mean(x):
-        return cv2.boxFilter(x, cv2.CV_32F, box, borderType=cv2.BORDER_REFLECT)
+        return cv2.resize(x[: ny * w, : nx * w], size, interpolation=cv2.INTER_AREA)
 
     ma, mb = mean(a), mean(b)
     va = np.maximum(mean(a * a) - ma * ma, 0.0)
@@ -193,6 +195,17 @@ def _local_stats(a: np.ndarray, b: np.ndarray, w: int):
     cov = mean(a * b) - ma * mb
     sa, sb = np.sqrt(va), np.sqrt(vb)
     return sa, sb, cov / np.maximum(sa * sb, 1e-6)
+
+
+def _window_clear(valid: np.ndarray, V: np.ndarray, U: np.ndarray, reach: int) -> np.ndarray:
+    """Whether every pixel within ``reach`` of each (V, U) is valid, the outside of the frame
+    counting as invalid (an erosion, evaluated at those pixels only), from the integral image
+    of the invalid pixels: exact integer counts."""
+    bad = np.pad((valid == 0).astype(np.uint8), reach + 1, constant_values=1)
+    S = cv2.integral(bad, sdepth=cv2.CV_32S)
+    # bad's row r + reach + 1 is valid's row r; S[y, x] sums bad[:y, :x]
+    y0, y1, x0, x1 = V + 1, V + 2 * reach + 2, U + 1, U + 2 * reach + 2
+    return (S[y1, x1] - S[y0, x1] - S[y1, x0] + S[y0, x0]) == 0
 
 
 def overlap_agreement(
@@ -215,24 +228,23 @@ def overlap_agreement(
     if cfg.conflict_blur_sigma_px > 0:
         a = cv2.GaussianBlur(a, (0, 0), cfg.conflict_blur_sigma_px)
         b = cv2.GaussianBlur(b, (0, 0), cfg.conflict_blur_sigma_px)
-    sa, sb, ncc = _local_stats(a, b, win)
+    # the windows: side win, centred every win pixels from win // 2, so they tile the image
+    cu = np.arange(win // 2, w - win // 2, win)
+    cv_ = np.arange(win // 2, h - win // 2, win)
+    sa, sb, ncc = (x.ravel() for x in _tile_stats(a, b, win, len(cv_), len(cu)))
+    V, U = np.meshgrid(cv_, cu, indexing="ij")
+    V, U = V.ravel(), U.ravel()
     # a window counts only when it lies wholly inside both frames, clear of the blur's reach
     reach = win // 2 + int(np.ceil(3 * cfg.conflict_blur_sigma_px)) + 1
-    valid = cv2.erode(valid, np.ones((2 * reach + 1, 2 * reach + 1), np.uint8), borderValue=0)
     hull = np.zeros((h, w), np.uint8)
     pts = np.asarray(inliers_uv_i, np.float64).reshape(-1, 2)
     if len(pts) >= 3:
         cv2.fillConvexPoly(
             hull, np.round(cv2.convexHull(pts.astype(np.float32))).astype(np.int32), 1
         )
-    cu = np.arange(win // 2, w - win // 2, win)
-    cv_ = np.arange(win // 2, h - win // 2, win)
-    V, U = np.meshgrid(cv_, cu, indexing="ij")
-    V, U = V.ravel(), U.ravel()
-    keep = (valid[V, U] > 0) & (np.maximum(sa[V, U], sb[V, U]) >= cfg.conflict_texture_grey)
-    V, U = V[keep], U[keep]
-    agree = ncc[V, U] >= cfg.conflict_ncc_min
-    inside = hull[V, U] > 0
+    keep = _window_clear(valid, V, U, reach) & (np.maximum(sa, sb) >= cfg.conflict_texture_grey)
+    agree = ncc[keep] >= cfg.conflict_ncc_min
+    inside = hull[V[keep], U[keep]] > 0
     n_in, n_out = int(inside.sum()), int((~inside).sum())
     return Agreement(
         inside=float(agree[inside].mean()) if n_in else float("nan"),
@@ -267,13 +279,21 @@ def _inside(uv: np.ndarray, size: tuple[int, int]) -> np.ndarray:
     return (uv[:, 0] >= 0) & (uv[:, 0] <= w - 1) & (uv[:, 1] >= 0) & (uv[:, 1] <= h - 1)
 
 
-def _in_convex(hull: np.ndarray, uv: np.ndarray) -> np.ndarray:
-    """Which points lie in the convex polygon ``hull`` (vertices in order, either way)."""
+def _convex(hull: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """A convex polygon (vertices in order, either way) as :func:`_in_convex` reads it: its
+    vertices and edge vectors, as float64 (None when it has no area)."""
+    hull = np.asarray(hull, np.float64).reshape(-1, 2)
     if len(hull) < 3:
+        return None
+    return hull, np.roll(hull, -1, axis=0) - hull
+
+
+def _in_convex(polygon: tuple[np.ndarray, np.ndarray] | None, uv: np.ndarray) -> np.ndarray:
+    """Which points lie in the convex ``polygon`` of :func:`_convex` (its border included)."""
+    if polygon is None:
         return np.zeros(len(uv), bool)
-    edge = np.roll(hull, -1, axis=0) - hull
-    rel = uv[:, None, :] - hull[None, :, :]
-    cross = edge[None, :, 0] * rel[:, :, 1] - edge[None, :, 1] * rel[:, :, 0]
+    hull, edge = polygon
+    cross = edge[:, 0] * (uv[:, None, 1] - hull[:, 1]) - edge[:, 1] * (uv[:, None, 0] - hull[:, 0])
     return (cross >= 0).all(axis=1) | (cross <= 0).all(axis=1)
 
 
@@ -323,8 +343,8 @@ def loop_consistency(
         if (m, image) not in support:
             e = edges[m]
             pts = e.uv_i if image == e.i else e.uv_j
-            support[(m, image)] = cv2.convexHull(np.asarray(pts, np.float32)).reshape(-1, 2)
-        return _in_convex(support[(m, image)].astype(np.float64), uv)
+            support[(m, image)] = _convex(cv2.convexHull(np.asarray(pts, np.float32)))
+        return _in_convex(support[(m, image)], uv)
 
     # tests[cycle's edges] = [(edges whose support the tested points crossed, consistent)]:
     # each cycle through an edge tested on that edge's points that every image sees
