@@ -36,17 +36,20 @@ MIN_INLIERS = 15
 
 # the COLMAP side, run in its own process: only pycolmap is imported
 COLMAP_RUN = """
-import sys, pycolmap
+import json, sys, time, pycolmap
 images, db, jobs, budget = sys.argv[1], sys.argv[2], int(sys.argv[3]), int(sys.argv[4])
+t0 = time.perf_counter()
 ex = pycolmap.FeatureExtractionOptions()
 ex.use_gpu = False
 ex.num_threads = jobs
 ex.sift.max_num_features = budget
 pycolmap.extract_features(db, images, extraction_options=ex, device=pycolmap.Device.cpu)
+t1 = time.perf_counter()
 m = pycolmap.FeatureMatchingOptions()
 m.use_gpu = False
 m.num_threads = jobs
 pycolmap.match_exhaustive(db, matching_options=m, device=pycolmap.Device.cpu)
+print(json.dumps({"extract_s": t1 - t0, "match_s": time.perf_counter() - t1}))
 """
 
 
@@ -89,11 +92,21 @@ def run_vismem(folder: Path, ws: Path, jobs: int) -> tuple[float, dict]:
     return time.perf_counter() - t, json.loads(res.stdout)
 
 
-def run_colmap(folder: Path, db: Path, jobs: int) -> float:
+def run_colmap(folder: Path, db: Path, jobs: int) -> tuple[float, dict]:
     cmd = [sys.executable, "-c", COLMAP_RUN, str(folder), str(db), str(jobs), str(BUDGET)]
     t = time.perf_counter()
-    subprocess.run(cmd, capture_output=True, text=True, check=True)
-    return time.perf_counter() - t
+    res = subprocess.run(cmd, capture_output=True, text=True, check=True)
+    return time.perf_counter() - t, json.loads(res.stdout.strip().splitlines()[-1])
+
+
+def vismem_phases(graph: Path) -> dict:
+    """build-graph's own timings: the stage, and of it the graph checks (the rest is
+    extraction, matching and the artefacts' writing)."""
+    import h5py
+
+    with h5py.File(graph, "r") as f:
+        t = f["timing"].attrs
+        return {k: float(t[k]) for k in ("seconds", "seconds_conflicting", "seconds_loops")}
 
 
 def main() -> int:
@@ -125,11 +138,12 @@ def main() -> int:
                 if side == "vismem":
                     t["vismem"], summary = run_vismem(folder, ws, a.jobs)
                 else:
-                    t["colmap"] = run_colmap(folder, db, a.jobs)
+                    t["colmap"], colmap_phases = run_colmap(folder, db, a.jobs)
             ev, (ec, verified) = vismem_edges(ws / "graph.h5"), colmap_edges(db, MIN_INLIERS)
             rows.append({
                 "order": list(order), "vismem_s": t["vismem"], "colmap_s": t["colmap"],
                 "ratio": t["colmap"] / t["vismem"], "vismem_stage_s": summary["seconds"],
+                "vismem_phases_s": vismem_phases(ws / "graph.h5"), "colmap_phases_s": colmap_phases,
                 "vismem_edges": len(ev), "colmap_edges": len(ec), "both": len(ev & ec),
                 "only_vismem": sorted(map(list, ev - ec)),
                 "only_colmap": sorted(map(list, ec - ev)), "colmap_verified_pairs": verified,
@@ -152,6 +166,10 @@ def main() -> int:
         "load_range": [min(loads), max(loads)],
     }  # fmt: skip
     fmt = "{min:.2f} / {median:.2f} / {max:.2f}"
+
+    def med(side: str, key: str) -> float:
+        return results.stats([x[side][key] for x in rows])["median"]
+
     targets = [
         results.target("build-graph vs pycolmap, 10 photos, wall time ratio", "≥ 5× faster",
                        f"{ratio['median']:.2f}× median ({fmt.format(**ratio)}), load "
@@ -184,6 +202,15 @@ def main() -> int:
         f"Edges: vismem {last['vismem_edges']}, COLMAP {last['colmap_edges']} pairs with ≥ "
         f"{MIN_INLIERS} inliers ({last['colmap_verified_pairs']} verified at all), {last['both']} "
         f"in both; only vismem: {last['only_vismem']}; only COLMAP: {last['only_colmap']}.",
+        "",
+        "Where the time goes (medians over the runs): pycolmap "
+        f"{med('colmap_phases_s', 'extract_s'):.2f} s extracting and "
+        f"{med('colmap_phases_s', 'match_s'):.2f} s matching and verifying; vismem's stage "
+        f"{med('vismem_phases_s', 'seconds'):.2f} s, of which the graph checks against repeated "
+        f"content {med('vismem_phases_s', 'seconds_conflicting'):.2f} s (overlaps) + "
+        f"{med('vismem_phases_s', 'seconds_loops'):.2f} s (loops), which COLMAP does not do; "
+        "the rest is extraction, matching and writing, and the process start-up the wall "
+        "time adds.",
         "",
         "| run | order | vismem s | pycolmap s | ratio | load before |",
         "|---|---|---|---|---|---|",
