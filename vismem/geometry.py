@@ -75,6 +75,12 @@ def to_homogeneous(pts: np.ndarray) -> np.ndarray:
     return np.concatenate([pts, np.ones((len(pts), 1))], axis=1)
 
 
+def row_norms(x: np.ndarray) -> np.ndarray:
+    """Euclidean norms of the rows of ``x`` (n, k): ``np.linalg.norm(x, axis=1)`` bit for bit
+    (the same square, sum and root), without its ~5 µs of dispatch in the servo's inner loop."""
+    return np.sqrt(np.add.reduce(x * x, axis=1))
+
+
 def apply_homography(G: np.ndarray, uv: np.ndarray) -> np.ndarray:
     """Map ``(N, 2)`` points through a homography: ``uv_a = G · uv_b`` for ``G = a_G_b``.
 

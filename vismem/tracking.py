@@ -18,6 +18,7 @@ from functools import lru_cache
 import cv2
 import numpy as np
 
+from vismem.geometry import row_norms
 from vismem.options import option
 
 
@@ -113,17 +114,19 @@ class KLTTracker:
         p_start = p0 if uv_guess is None else np.ascontiguousarray(uv_guess, np.float32)
         p_start = p_start.reshape(-1, 1, 2)
         levels = self.levels_needed()
+        # only the adaptive pyramid reads the start errors (a quantile costs ~0.1 ms a frame)
+        cfg_adaptive = self.cfg.adaptive_levels
         uv, ok = self._lk(image, p0, p_start, levels)
         if levels < self.cfg.levels and not ok.all():
             # the motion changed more than the last frame's did (a stop, a new law): the
             # points lost with the shallow pyramid get the full one, from no guess
             lost = np.flatnonzero(~ok)
             uv[lost], ok[lost] = self._lk(image, p0[lost], p0[lost], self.cfg.levels)
-        if ok.any():
+        if cfg_adaptive and ok.any():
             start = p_start.reshape(-1, 2)[ok]
             # a high quantile, not the maximum: the few points a shallow pyramid misses are
             # tracked again with every level, and one of them should not deepen every frame
-            err = np.linalg.norm(uv[ok] - start, axis=1)
+            err = row_norms(uv[ok] - start)
             self._start_error = float(np.quantile(err, 0.9))
         self._prev = image
         return uv, ok
@@ -161,7 +164,7 @@ class KLTTracker:
             criteria=self._crit,
             flags=cv2.OPTFLOW_USE_INITIAL_FLOW,
         )
-        fb = np.linalg.norm((p0b - p0).reshape(-1, 2), axis=1)
+        fb = row_norms((p0b - p0).reshape(-1, 2))
         ok = (st1.reshape(-1) == 1) & (st2.reshape(-1) == 1) & (fb <= self.cfg.fb_threshold_px)
         h, w = image.shape[:2]
         uv = p1.reshape(-1, 2).astype(float)
@@ -299,13 +302,10 @@ def lk_align(
     """
     n, S = tiles.shape[0], tiles.shape[1]
     cs = (S - 1) // 2
-    cols = int(np.ceil(np.sqrt(n)))
-    rows = int(np.ceil(n / cols))
-    k = np.arange(n)
-    org = np.column_stack([(k % cols) * S, (k // cols) * S]).astype(float)
-    prev = np.zeros((rows * S, cols * S), np.uint8)
+    org, org_c, a, shape, at = _mosaic(n, S)
     # the image around each estimate, integer-aligned (remap at integer coordinates copies)
-    base = np.rint(p0) - cs
+    r0 = np.rint(p0)
+    base = r0 - cs
     v, u = _pixel_grid(S)
     mx = (base[:, 0, None, None] + u[None]).astype(np.float32)
     my = (base[:, 1, None, None] + v[None]).astype(np.float32)
@@ -320,24 +320,15 @@ def lk_align(
         gain = np.where(sd_t > 1e-3, sd_l / np.maximum(sd_t, 1e-3), 1.0)
         tiles = (t - mu_t[:, None, None]) * gain[:, None, None] + mu_l[:, None, None]
     t8 = tiles if tiles.dtype == np.uint8 else np.clip(np.rint(tiles), 0, 255).astype(np.uint8)
-    pr = prev.reshape(rows, S, cols, S)
-    full = np.zeros((rows * cols, S, S), np.uint8)
-    full[:n] = t8
-    pr[:] = full.reshape(rows, cols, S, S).transpose(0, 2, 1, 3)
-    fx = np.zeros((rows * cols, S, S), np.float32)
-    fy = np.zeros((rows * cols, S, S), np.float32)
-    fx[:n], fy[:n] = mx, my
-    mapx = fx.reshape(rows, cols, S, S).transpose(0, 2, 1, 3).reshape(rows * S, cols * S)
-    mapy = fy.reshape(rows, cols, S, S).transpose(0, 2, 1, 3).reshape(rows * S, cols * S)
-    nxt = cv2.remap(
-        image,
-        np.ascontiguousarray(mapx),
-        np.ascontiguousarray(mapy),
-        cv2.INTER_NEAREST,
-        borderMode=cv2.BORDER_REPLICATE,
-    )
-    a = (org + cs).astype(np.float32).reshape(-1, 1, 2)
-    guess = (org + cs + (p0 - np.rint(p0))).astype(np.float32).reshape(-1, 1, 2)
+    # the templates and the maps laid out as mosaics (the cells past n stay 0)
+    prev = np.zeros(shape, np.uint8)
+    prev.reshape(-1)[at] = t8.reshape(-1)
+    mapx = np.zeros(shape, np.float32)
+    mapy = np.zeros(shape, np.float32)
+    mapx.reshape(-1)[at] = mx.reshape(-1)
+    mapy.reshape(-1)[at] = my.reshape(-1)
+    nxt = cv2.remap(image, mapx, mapy, cv2.INTER_NEAREST, borderMode=cv2.BORDER_REPLICATE)
+    guess = (org_c + (p0 - r0)).astype(np.float32).reshape(-1, 1, 2)
     b, st, _ = cv2.calcOpticalFlowPyrLK(
         prev,
         nxt,
@@ -349,8 +340,27 @@ def lk_align(
         flags=cv2.OPTFLOW_USE_INITIAL_FLOW,
     )
     p = base + (b.reshape(-1, 2) - org)
-    ok = (st.reshape(-1) == 1) & (np.linalg.norm(p - p0, axis=1) <= max_shift_px)
+    ok = (st.reshape(-1) == 1) & (row_norms(p - p0) <= max_shift_px)
     return p, ok
+
+
+@lru_cache(maxsize=64)
+def _mosaic(n: int, S: int):
+    """:func:`lk_align`'s layout of ``n`` tiles S×S, ``cols = ceil(sqrt(n))`` a row: each tile's
+    origin (n, 2) (u, v) and its centre (float64, and float32 (n, 1, 2) for KLT), the mosaic's
+    shape, and the flat index in the mosaic of each tile pixel (n·S·S,), row-major."""
+    cols = int(np.ceil(np.sqrt(n)))
+    rows = int(np.ceil(n / cols))
+    k = np.arange(n)
+    org = np.column_stack([(k % cols) * S, (k // cols) * S]).astype(float)
+    org_c = org + (S - 1) // 2
+    a = org_c.astype(np.float32).reshape(-1, 1, 2)
+    d = np.arange(S)
+    at = ((k // cols) * S)[:, None, None] + d[None, :, None]
+    at = at * (cols * S) + ((k % cols) * S)[:, None, None] + d[None, None, :]
+    for x in (org, org_c, a, at):
+        x.setflags(write=False)
+    return org, org_c, a, (rows * S, cols * S), at.reshape(-1)
 
 
 def refine_entering_points(

@@ -50,6 +50,7 @@ from vismem.geometry import (
     decompose_homography,
     estimate_homography,
     euclidean_from_pixel,
+    row_norms,
 )
 from vismem.options import option
 from vismem.servo.path_points import PathPoints, spread
@@ -342,6 +343,8 @@ class Perception:
         self.final = False
         self.C_free = None
         self.size = None
+        #: ψN's border (4, 2) and as (u, v, 1) rows, for overlap_N
+        self._border_N: tuple[np.ndarray, np.ndarray] | None = None
 
     # ------------------------------------------------------------------ helpers
     def in_C_free(self, uv: np.ndarray) -> np.ndarray:
@@ -447,7 +450,7 @@ class Perception:
         G, _ = cv2.findHomography(src[sub], dst[sub], 0)
         if G is not None and np.all(np.isfinite(G)) and abs(G[2, 2]) > 1e-12:
             G = G / G[2, 2]
-            err = np.linalg.norm(apply_homography(G, src) - dst, axis=1)
+            err = row_norms(apply_homography(G, src) - dst)
             inl = err <= cfg.fit_threshold_px
             if inl.all():
                 if all_points:
@@ -802,12 +805,16 @@ class Perception:
         """Fraction of ψN's border, predicted in ψt by t_G_N, that lies inside the image."""
         if self.G[self.N] is None:
             return 0.0
-        wN, hN = self.path.images[self.N].size
-        border = np.array([[-0.5, -0.5], [wN - 0.5, -0.5], [wN - 0.5, hN - 0.5], [-0.5, hN - 0.5]])
-        _, _, w = homography_jacobians(self.G[self.N], border)
-        if np.any(w <= 0):
+        if self._border_N is None:
+            wN, hN = self.path.images[self.N].size
+            border = [[-0.5, -0.5], [wN - 0.5, -0.5], [wN - 0.5, hN - 0.5], [-0.5, hN - 0.5]]
+            # (u, v, 1) rows, as homography_jacobians makes them (only its depth sign is read)
+            self._border_N = np.array(border), np.array([[*b, 1.0] for b in border])
+        border, p = self._border_N
+        G = self.G[self.N]
+        if np.any((p @ np.asarray(G, float).T)[:, 2] <= 0):
             return 0.0
-        return polygon_overlap(apply_homography(self.G[self.N], border), *self.size)
+        return polygon_overlap(apply_homography(G, border), *self.size)
 
     def servo_rows(self, vis: np.ndarray, i: int) -> tuple[np.ndarray, np.ndarray]:
         """Tracked rows of M_i's points visible as points of ψ{i+1}, and their rows in ψ{i+1}."""
