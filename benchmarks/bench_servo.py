@@ -33,6 +33,7 @@ from servo_fixtures import SMALL_TASK, U_TASK, detect_corners, make_path, pose  
 from vismem.control import grad_uv_to_xy, potential_force, visibility_potential  # noqa: E402
 from vismem.geometry import apply_homography, estimate_homography  # noqa: E402
 from vismem.servo.config import ServoConfig  # noqa: E402
+from vismem.servo.controller import PotentialController  # noqa: E402
 from vismem.servo.loop import TIMING_PARTS, LoopConfig, run_closed_loop  # noqa: E402
 from vismem.sim.camera import plane_homography  # noqa: E402
 from vismem.sim.robot import FreeCamera, RobotConfig, UR5Robot  # noqa: E402
@@ -77,9 +78,23 @@ def closed_loop(sp, robot_kind: str, cfg: ServoConfig | None = None, label: str 
         cpu.append((now - last[0]) * 1e3)
         last[0] = now
 
+    cfg = cfg or ServoConfig()
+    controller = PotentialController(sp.path, sp.renderer.K, cfg)
+    ctrl_ms = []
+    step = controller.step
+
+    def timed_step(image):
+        # the controller alone, image in -> twist out (its history record included): the
+        # loop's step adds the simulated camera's render and the robot
+        t = time.perf_counter()
+        out = step(image)
+        ctrl_ms.append((time.perf_counter() - t) * 1e3)
+        return out
+
+    controller.step = timed_step
     res = run_closed_loop(
-        sp.path, cfg or ServoConfig(), robot, sp.renderer, LoopConfig(max_steps=3000),
-        sp.poses[-1], np.random.default_rng(0), progress=tick,
+        sp.path, cfg, robot, sp.renderer, LoopConfig(max_steps=3000), sp.poses[-1],
+        np.random.default_rng(0), controller=controller, progress=tick,
     )  # fmt: skip
     T = np.asarray(res.rows["timing_ms"])
     total = T.sum(axis=1)
@@ -91,12 +106,13 @@ def closed_loop(sp, robot_kind: str, cfg: ServoConfig | None = None, label: str 
     )
     print(f"  {'part':<14} {'min':>7} {'median':>7} {'max':>7}  (ms)")
     print(f"  {'step total':<14} {_stats(total)}")
+    print(f"  {'controller':<14} {_stats(ctrl_ms)}  (image in -> twist out)")
     # process CPU time of whole steps (incl. recording), insensitive to other processes;
     # its resolution is coarse on some systems, so only the mean is shown
     print(f"  {'step CPU time':<14} mean {np.mean(cpu[1:]):.3f}")
     for i, name in enumerate(TIMING_PARTS):
         print(f"  {name:<14} {_stats(T[:, i])}")
-    return total, T
+    return total, T, np.asarray(ctrl_ms)
 
 
 def micro(sp) -> None:
@@ -155,7 +171,6 @@ def batch(n: int, seed: int, cases: tuple[str, ...]) -> None:
     import dataclasses
 
     from vismem.path import ImagePath
-    from vismem.servo.controller import PotentialController
 
     length = _u_centreline(0.0)[1]
     for case in cases:
@@ -243,15 +258,21 @@ def _record_step(runs: dict) -> None:
     sys.path.insert(0, str(Path(__file__).resolve().parent))
     import results
 
-    out, med = {}, {}
+    out, med, ctrl = {}, {}, {}
     for name, rs in runs.items():
-        meds = [float(np.median(total)) for total, _ in rs]
+        meds = [float(np.median(total)) for total, _, _ in rs]
         med[name] = float(np.median(meds))
+        ctrl_meds = [float(np.median(c)) for _, _, c in rs]
+        ctrl[name] = float(np.median(ctrl_meds))
         parts = {
-            n: float(np.median([np.median(T[:, i]) for _, T in rs]))
+            n: float(np.median([np.median(T[:, i]) for _, T, _ in rs]))
             for i, n in enumerate(TIMING_PARTS)
         }
-        out[name] = {"step_ms_per_run": results.stats(meds), "parts_median_ms": parts}
+        out[name] = {
+            "step_ms_per_run": results.stats(meds),
+            "controller_step_ms_per_run": results.stats(ctrl_meds),
+            "parts_median_ms": parts,
+        }
     ratios = [
         float(np.median(f[0])) / float(np.median(d[0]))
         for d, f in zip(runs["default"], runs["fast"], strict=True)
@@ -261,7 +282,8 @@ def _record_step(runs: dict) -> None:
     out["load"] = load
     print(
         f"\nmedian step: default {med['default']:.2f} ms, fast tracking {med['fast']:.2f} ms; "
-        f"fast/default per pair {', '.join(f'{r:.2f}' for r in ratios)}"
+        f"fast/default per pair {', '.join(f'{r:.2f}' for r in ratios)}; the controller "
+        f"alone: default {ctrl['default']:.2f} ms, fast {ctrl['fast']:.2f} ms"
     )
     parts = out["default"]["parts_median_ms"]
     results.record(
@@ -279,6 +301,13 @@ def _record_step(runs: dict) -> None:
             f"{np.median(ratios):.2f}× the default's step in alternating pairs)",
             med["fast"] <= 3.0,
             "opt-in: the batches and the docs' figures run the default tracking",
+        ), results.target(
+            "the controller alone in that loop (image in → twist out, without the simulated "
+            "camera's render and the robot), default tracking", "≤ 3 ms (the loop's target, "
+            "for reference)",
+            f"{ctrl['default']:.2f} ms (fast tracking {ctrl['fast']:.2f} ms)",
+            ctrl["default"] <= 3.0,
+            "the target above is the loop's step; this row does not replace it",
         )],
     )  # fmt: skip
 

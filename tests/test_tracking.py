@@ -6,14 +6,16 @@ import numpy as np
 import pytest
 from servo_fixtures import default_renderer, detect_corners, pose
 
-from vismem.geometry import apply_homography, twist_exp
+from vismem.geometry import apply_homography, row_norms, twist_exp
 from vismem.sim.camera import plane_homography
 from vismem.tracking import (
     KLTTracker,
     TrackerConfig,
     homography_jacobians,
+    lk_align,
     local_scale,
     refine_entering_points,
+    warp_templates,
 )
 
 
@@ -222,3 +224,29 @@ def test_photometric_alignment_removes_the_bias_of_an_illumination_change():
     assert np.median(errs["same light"]) < 0.05
     assert plain > 0.3  # the bias the fault batch measured
     assert fixed < 0.1 and fixed < plain / 5
+
+
+def test_mosaic_alignment_gives_each_point_its_alignment_alone():
+    # lk_align lays the templates out as one mosaic (7 tiles: a 3×3 layout with empty
+    # cells): each point must come out as when it is aligned on its own (up to the float32
+    # rounding of its mosaic coordinates), i.e. no tile reads its neighbours and the layout
+    # puts every template and image tile in place
+    R = default_renderer()
+    K = R.K
+    w_T_i, w_T_t = pose(-0.22, -0.07), pose(-0.2, -0.09, 0.31, yaw_deg=4.0)
+    img_i, img_t = R.render(w_T_i), R.render(w_T_t)
+    uv_i = detect_corners(img_i, 60)
+    t_G_i = plane_homography(K, w_T_t, K, w_T_i)
+    truth = apply_homography(t_G_i, uv_i)
+    sel = np.flatnonzero(_inside(truth, m=40))[:7]
+    uv_i, truth = uv_i[sel], truth[sel]
+    S = 13 + 2 * 5
+    _, J, _ = homography_jacobians(t_G_i, uv_i)
+    tiles = warp_templates(img_i, uv_i, J, S)
+    p0 = truth + np.random.default_rng(5).uniform(-1.2, 1.2, truth.shape)
+    p, ok = lk_align(img_t, tiles, p0, 13, 10, 2.0)
+    assert ok.all() and np.median(np.linalg.norm(p - truth, axis=1)) < 0.2
+    for k in range(len(p0)):
+        pk, okk = lk_align(img_t, tiles[k : k + 1], p0[k : k + 1], 13, 10, 2.0)
+        assert okk[0] == ok[k] and np.abs(pk[0] - p[k]).max() < 1e-4
+    assert np.array_equal(row_norms(p - p0), np.linalg.norm(p - p0, axis=1))
