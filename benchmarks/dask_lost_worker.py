@@ -24,7 +24,9 @@ from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent / "tests"))
+sys.path.insert(0, str(HERE))
 
+import results  # noqa: E402
 from workspace_fixtures import artefact_content, assert_same_content, small_config  # noqa: E402
 
 BIN = Path(sys.executable).parent
@@ -33,6 +35,7 @@ BIN = Path(sys.executable).parent
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--port", type=int, default=8799)
+    ap.add_argument("--no-record", action="store_true", help="do not write results.json")
     a = ap.parse_args()
     from vismem.stages import capture_base
 
@@ -73,15 +76,30 @@ def main() -> int:
             for p in procs:
                 if p.poll() is None:
                     p.terminate()
-            for p in procs:
-                p.wait()
+            for p in procs:  # a worker may wait for the scheduler it lost: not forever
+                try:
+                    p.wait(timeout=15)
+                except subprocess.TimeoutExpired:
+                    p.kill()
+                    p.wait()
             log.close()
+        differs = []
         for name in ("features.h5", "graph.h5"):
             ref, lost = (artefact_content(tmp / w / name) for w in ("ref", "lost"))
             ref.pop("@command"), lost.pop("@command")
-            assert_same_content(ref, lost)
-            print(f"{name}: identical to --jobs 1")
-    return 0
+            try:
+                assert_same_content(ref, lost)
+                print(f"{name}: identical to --jobs 1")
+            except AssertionError as e:
+                differs.append(name)
+                print(f"{name}: differs from --jobs 1: {e}", file=sys.stderr)
+    if not a.no_record:
+        measured = "identical" if not differs else f"{', '.join(differs)} differ"
+        results.record("dask_lost_worker", {"images": 12, "workers": 2}, [results.target(
+            "a Dask worker killed (SIGKILL) during pair verification: the run finishes, "
+            "features.h5 and graph.h5 as with --jobs 1", "identical", measured, not differs,
+        )])  # fmt: skip
+    return 1 if differs else 0
 
 
 if __name__ == "__main__":

@@ -4,8 +4,8 @@ summarised in docs/BENCHMARKS.md.
 
 ``make bench`` (no flag) is the bounded run, about 30 minutes on 2 quiet cores: the
 quick graph/index figures, the COLMAP comparison, scaling at 100 and 400 images, retrieval
-at 10⁵ and 10⁶ descriptors. ``make bench ARGS=--full`` adds the 1600-image scaling run
-with its edge check, retrieval at 10⁷, the full graph/index run and the servo batch (about
+at 10⁵ and 10⁶ descriptors, a Dask worker lost mid-run (20 s). ``make bench ARGS=--full``
+adds the 1600-image scaling run with its edge check, retrieval at 10⁷, the full graph/index run and the servo batch (about
 1.5–2 hours more); ``--big`` also the 6400-image base (retrieval only). The figures are
 machine- and load-dependent: run on a quiet machine, and compare as ratios within one run.
 """
@@ -30,9 +30,10 @@ def plan(full: bool, big: bool) -> list[list[str]]:
         + (["--big"] if big else []),
         ["bench_retrieval.py", "--sizes", "1e5,1e6,1e7" if full else "1e5,1e6"],
         ["bench_batch_methods.py"],
+        ["dask_lost_worker.py"],
     ]
     if full:
-        runs += [["dask_lost_worker.py"], ["batch_servo.py"], ["bench_repeated.py"]]
+        runs += [["batch_servo.py"], ["bench_repeated.py"]]
     return runs
 
 
