@@ -2,12 +2,13 @@
 issue-13 ones also their section of benchmarks/results.json, whose targets are then
 summarised in docs/BENCHMARKS.md.
 
-``make bench`` (no flag) is the bounded run, about 30 minutes on 2 quiet cores: the
-quick graph/index figures, the COLMAP comparison, scaling at 100 and 400 images, retrieval
-at 10⁵ and 10⁶ descriptors, a Dask worker lost mid-run (20 s). ``make bench ARGS=--full``
-adds the 1600-image scaling run with its edge check, retrieval at 10⁷, the full graph/index run and the servo batch (about
-1.5–2 hours more); ``--big`` also the 6400-image base (retrieval only). The figures are
-machine- and load-dependent: run on a quiet machine, and compare as ratios within one run.
+``make bench`` (no flag) is the bounded run, about 30 minutes on 2 quiet cores: the quick
+graph/index figures, the COLMAP comparison, scaling at 100 and 400 images, retrieval at 10⁵
+and 10⁶ descriptors, a Dask worker lost mid-run (20 s). ``make bench ARGS=--full`` adds the
+1600-image scaling run with its edge check, retrieval at 10⁷, the full graph/index run and
+the servo batch (about 1.5–2 hours more); ``--big`` also the 6400-image base (retrieval
+only). The figures are machine- and load-dependent: run on a quiet machine, and compare as
+ratios within one run.
 """
 
 from __future__ import annotations
