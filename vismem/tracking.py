@@ -239,12 +239,17 @@ def _pixel_grid(S: int) -> tuple[np.ndarray, np.ndarray]:
     return v, u
 
 
-def _sample(image: np.ndarray, coords: np.ndarray, P: int) -> np.ndarray:
-    """Bilinear samples of ``image`` at ``coords`` (n, P*P, 2): (n, P, P) float32, one remap."""
-    n = coords.shape[0]
-    m = coords.reshape(n * P, P, 2).astype(np.float32)
+def _sample(image: np.ndarray, x: np.ndarray, y: np.ndarray, P: int) -> np.ndarray:
+    """Bilinear samples of ``image`` at (``x``, ``y``) (n, P*P) each: (n, P, P), one remap.
+
+    The coordinates come as two arrays, each cast once to the contiguous float32 map remap
+    takes (a stacked (…, 2) array would be split into strided views that the binding copies).
+    """
+    n = x.shape[0]
+    mx = x.reshape(n * P, P).astype(np.float32)
+    my = y.reshape(n * P, P).astype(np.float32)
     out = cv2.remap(
-        image, m[..., 0], m[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE
+        image, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE
     )  # uint8 like the image: bilinear, rounded
     return out.reshape(n, P, P)
 
@@ -267,7 +272,7 @@ def warp_templates(
     uv = np.asarray(uv_in_path, float)
     sx = uv[:, 0:1] + Ji[:, 0, 0:1] * g[None, :, 0] + Ji[:, 0, 1:2] * g[None, :, 1]
     sy = uv[:, 1:2] + Ji[:, 1, 0:1] * g[None, :, 0] + Ji[:, 1, 1:2] * g[None, :, 1]
-    return _sample(path_image, np.stack([sx, sy], axis=-1), P)
+    return _sample(path_image, sx, sy, P)
 
 
 def _zncc(A: np.ndarray, B: np.ndarray) -> np.ndarray:
@@ -451,7 +456,8 @@ def refine_entering_points(
     p, aligned = lk_align(
         image_t, tiles, p0, P, cfg.lk_iters, cfg.lk_max_shift_px, photometric=cfg.photometric
     )
-    s = _zncc(_sample(image_t, p[:, None, :] + _grid(P)[None], P), tmpl)
+    g = _grid(P)
+    s = _zncc(_sample(image_t, p[:, 0:1] + g[None, :, 0], p[:, 1:2] + g[None, :, 1], P), tmpl)
     good = textured & aligned & (s >= cfg.min_correlation)
     out[idx[good]] = p[good]
     ok[idx] = good
