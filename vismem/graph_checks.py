@@ -32,6 +32,7 @@ cues, applied by build-graph after every pair is verified, tell them apart:
 
 from __future__ import annotations
 
+import functools
 import time
 from dataclasses import dataclass, field
 
@@ -346,6 +347,10 @@ def loop_consistency(
             support[(m, image)] = _convex(cv2.convexHull(np.asarray(pts, np.float32)))
         return _in_convex(support[(m, image)], uv)
 
+    @functools.cache
+    def b_G_a(b: int, a: int) -> np.ndarray:
+        return _G(edges, where, b, a)
+
     # tests[cycle's edges] = [(edges whose support the tested points crossed, consistent)]:
     # each cycle through an edge tested on that edge's points that every image sees
     tests: dict[frozenset, list[tuple[frozenset, bool]]] = {}
@@ -358,16 +363,23 @@ def loop_consistency(
             )
             for c in cycles
         ]
+        # the edge's points of j carried back along each cycle into i (j → … → i), step by
+        # step; cycles that start along the same nodes share those steps
+        walked = {(e.j,): (e.uv_j, np.ones(len(e.uv_j), bool), ())}
         for c in [cycles[t] for t in np.argsort(weight, kind="stable")[: cfg.loop_max_cycles]]:
-            # the edge's points of j carried back along the cycle into i: j → … → i
-            uv, seen = e.uv_j, np.ones(len(e.uv_j), bool)
-            crossed = []
-            for a, b in zip(c[::-1][:-1], c[::-1][1:], strict=True):
+            back = tuple(c[::-1])
+            for t in range(1, len(back)):
+                if back[: t + 1] in walked:
+                    continue
+                uv, seen, crossed = walked[back[:t]]
+                a, b = back[t - 1], back[t]
                 m = where[(min(a, b), max(a, b))]
-                crossed.append((m, supports(m, a, uv)))
-                uv = apply_homography(_G(edges, where, b, a), uv)
+                crossed = (*crossed, (m, supports(m, a, uv)))
+                uv = apply_homography(b_G_a(b, a), uv)
                 if b != e.i:
-                    seen &= _inside(uv, sizes[b])
+                    seen = seen & _inside(uv, sizes[b])
+                walked[back[: t + 1]] = uv, seen, crossed
+            uv, seen, crossed = walked[back]
             if seen.sum() < cfg.loop_min_points:
                 continue
             err = np.linalg.norm(uv[seen] - e.uv_i[seen], axis=1)
