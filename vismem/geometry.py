@@ -442,12 +442,16 @@ def decompose_homography(
     sols = _homography_solutions(Hn, s, Vt)
     m_b = np.array([[0.0, 0.0, 1.0]]) if xy_visible is None else to_homogeneous(xy_visible)
     m_a = None if xy_visible_a is None else to_homogeneous(xy_visible_a)
-    passed = []
-    for R, _, n in sols:
-        k = int(np.count_nonzero(m_b @ n > 0))
+    # solutions 3 and 4 are 1 and 2 with (−t, −n): their products are the same ones negated
+    # (exactly: IEEE rounding is symmetric), so each pair's depths are counted on one product
+    passed = [0] * 4
+    for j, (R, _, n) in enumerate(sols[:2]):
+        zb = m_b @ n
+        passed[j], passed[j + 2] = int(np.count_nonzero(zb > 0)), int(np.count_nonzero(zb < 0))
         if m_a is not None:
-            k += int(np.count_nonzero(m_a @ (R @ n) > 0))
-        passed.append(k)
+            za = m_a @ (R @ n)
+            passed[j] += int(np.count_nonzero(za > 0))
+            passed[j + 2] += int(np.count_nonzero(za < 0))
     total = len(m_b) + (0 if m_a is None else len(m_a))
     best_k = max(passed)
     if best_k < total:

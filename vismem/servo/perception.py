@@ -383,6 +383,9 @@ class Perception:
         c = (Gs[:, 3] - v * Gs[:, 6]) / ws
         d = (Gs[:, 4] - v * Gs[:, 7]) / ws
         ok = _appearance_rule(w, *scale_anisotropy(a, b, c, d), self.cfg)
+        if len(todo) == self.N + 1:
+            # every image has its t_G_i (the usual case): the rows are already in place
+            return out, ok
         uv_all = np.full((int(off[-1]), 2), np.nan)
         ok_all = np.zeros(int(off[-1]), bool)
         k = 0
