@@ -232,6 +232,14 @@ def _grid(P: int) -> np.ndarray:
 
 
 @lru_cache(maxsize=16)
+def _corners(e: float) -> np.ndarray:
+    """The corners (4, 2) of the square ±``e`` around a point (read-only)."""
+    out = np.array([[-e, -e], [e, -e], [e, e], [-e, e]])
+    out.setflags(write=False)
+    return out
+
+
+@lru_cache(maxsize=16)
 def _pixel_grid(S: int) -> tuple[np.ndarray, np.ndarray]:
     v, u = np.mgrid[0:S, 0:S].astype(np.float32)
     v.setflags(write=False)
@@ -422,9 +430,7 @@ def refine_entering_points(
     # the template must lie inside the path image: a replicated border biases the alignment
     Ji = np.linalg.inv(J[idx])
     hp, wp = path_image.shape[:2]
-    e = c + 1.0
-    corners = np.array([[-e, -e], [e, -e], [e, e], [-e, e]])
-    reach = uv_in_path[idx][:, None, :] + corners[None] @ np.transpose(Ji, (0, 2, 1))
+    reach = uv_in_path[idx][:, None, :] + _corners(c + 1.0)[None] @ np.transpose(Ji, (0, 2, 1))
     inside = np.all(
         (reach[..., 0] >= 0) & (reach[..., 0] <= wp - 1) & (reach[..., 1] >= 0)
         & (reach[..., 1] <= hp - 1),

@@ -432,6 +432,9 @@ class Perception:
         self.tracked_flag[g] = True
 
     def _keep_tracked(self, keep: np.ndarray) -> None:
+        if keep.all():
+            # nothing leaves (the usual step): no seven copies of the tracked set
+            return
         self.tracked_flag[self.trk_g[~keep]] = False
         self.trk_g = self.trk_g[keep]
         self.trk_uv = self.trk_uv[keep]
@@ -608,13 +611,15 @@ class Perception:
             return
         # preferred source image per point: direct ones by inliers, then composed ones near i*
         lo, hi = self.focus - cfg.entry_window[0], self.focus + cfg.entry_window[1]
+        # (the keys on Python ints: the same order as on the arrays' numpy scalars, faster)
+        h_src, n_inl = self.H_src.tolist(), self.n_inliers.tolist()
         order = sorted(
             (i for i in range(N + 1) if self.G[i] is not None and (lo <= i <= hi or i == N)),
             key=lambda i: (
                 # in the final phase ψN's points are located on ψN's own templates
                 not (self.final and i == N),
-                self.H_src[i] != H_DIRECT,
-                -self.n_inliers[i],
+                h_src[i] != H_DIRECT,
+                -n_inl[i],
                 abs(i - self.focus - 1),
             ),
         )
