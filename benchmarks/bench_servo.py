@@ -3,9 +3,13 @@
 Run: ``.venv/bin/python benchmarks/bench_servo.py [--robot free|ur5|both] [--task u|small]``.
 Prints min / median / max milliseconds of the closed-loop step on a synthetic path over the
 default scene (built as the tests build theirs, ``tests/servo_fixtures.py``), the median of
-each part, and micro-benchmarks of the pieces (KLT with the forward-backward check for
-100-300 points, one homography fit, the velocity solve). Single-threaded OpenCV, as in the
-tests. The target is a median step ≤ 5 ms at 640×480.
+each part, the controller alone (image in -> twist out, without the simulated camera's
+render and the robot), and micro-benchmarks of the pieces (KLT with the forward-backward
+check for 100-300 points, one homography fit, the velocity solve). Single-threaded OpenCV,
+as in the tests. The target (issue 13) is a median loop step ≤ 3 ms at 640×480 on the UR5 and
+the U path; with ``--robot ur5 --task u`` the default and the fast tracking run in
+alternating pairs and are recorded in benchmarks/results.json (``servo_loop``), the
+controller alone beside them for reference.
 
 ``--batch N [--seed S] [--case base|noise2|K+10|K-10|d*2|d/2|occluder|all]`` instead runs N
 random tasks along the U of the default scene (initial and desired views at opposite
