@@ -165,7 +165,7 @@ def appearance_twist(
     n_t = np.asarray(R, float) @ np.asarray(n, float)
     ratio = 1.0 + float(n_t @ np.asarray(t_over_d, float))
     z = np.array([0.0, 0.0, 1.0 if n_t[2] >= 0 else -1.0])
-    return np.r_[distance_gain * (ratio - 1.0) * n_t, tilt_gain * _cross(z, n_t)]
+    return np.concatenate((distance_gain * (ratio - 1.0) * n_t, tilt_gain * _cross(z, n_t)))
 
 
 # --------------------------------------------------------------------------- 2.5D law

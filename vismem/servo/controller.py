@@ -105,7 +105,8 @@ class ServoParts:
     def metric(self, u: np.ndarray) -> np.ndarray:
         """The metric camera twist (v [m/s], ω) of a command u of the scaled laws."""
         twist_s = u if self.J_s is None else self.J_s @ u
-        return np.r_[self.cfg.plane_distance_m * twist_s[:3], twist_s[3:]]
+        # np.concatenate: np.r_'s index-trick dispatch costs ~10 µs a step
+        return np.concatenate((self.cfg.plane_distance_m * twist_s[:3], twist_s[3:]))
 
 
 class ServoController:
