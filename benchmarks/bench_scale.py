@@ -160,6 +160,35 @@ def strong_reference(ws: Path, cfg, jobs: int) -> tuple[set, int]:
     return strong, len(pairs)
 
 
+def edge_truth_counts(ws: Path, graph: Path) -> tuple[int, int]:
+    """(true, false) edges of ``graph``: true when the edge's homography moves its inliers
+    within 5 px (median) of the true plane homography (bench_repeated's measure)."""
+    from vismem.base import read_base
+    from vismem.features import FeatureReader
+    from vismem.sim.repeated import edge_truth
+    from vismem.stages.build_graph import read_graph
+
+    base = read_base(ws / "base.h5", images=False)
+    g = read_graph(graph)
+    n_true = 0
+    with FeatureReader(ws / "features.h5") as feats:
+        for e in range(len(g.edge_i)):
+            a, b = g.names[g.edge_i[e]], g.names[g.edge_j[e]]
+            ok, _ = edge_truth(
+                g.i_G_j[e], base.K[a], base.ground_truth_w_T_c[a], base.K[b],
+                base.ground_truth_w_T_c[b], feats[b].keypoints_uv[g.matches(e)[:, 1]],
+            )  # fmt: skip
+            n_true += ok
+    return n_true, len(g.edge_i) - n_true
+
+
+def tested_pairs(path: Path) -> set:
+    from vismem.stages.build_graph import read_graph
+
+    g = read_graph(path)
+    return set(zip(g.pairs["i"].tolist(), g.pairs["j"].tolist(), strict=True))
+
+
 def graph_edges(path: Path, min_inliers: int = 0) -> set:
     from vismem.stages.build_graph import read_graph
 
@@ -229,7 +258,8 @@ def main() -> int:
                 break
             s = json.loads(out)
             row.update(graph_s=wall, graph_peak_mb=peak / 2**20, pairs=s["pairs_tested"],
-                       edges=s["edges"], components=s["components"])  # fmt: skip
+                       edges=s["edges"], components=s["components"],
+                       pairs_rounds=s.get("pairs_rounds"))  # fmt: skip
             cmd = VISMEM + ["index", "-w", str(ws), "-c", str(cfg_file), "--json", "-q"]
             try:
                 wall, peak, _ = run_measured(cmd, a.timeout)
@@ -239,33 +269,55 @@ def main() -> int:
             if n <= a.check_up_to:
                 t = time.perf_counter()
                 strong, n_overlap = strong_reference(ws, gcfg, a.jobs)
-                kept = strong & graph_edges(ws / "graph.h5")
+                edges = graph_edges(ws / "graph.h5")
+                kept = strong & edges
+                n_true, n_false = edge_truth_counts(ws, ws / "graph.h5")
                 row.update(overlapping_pairs=n_overlap, strong_edges=len(strong),
+                           strong_tested=len(strong & tested_pairs(ws / "graph.h5")),
                            strong_kept=len(kept), strong_share=len(kept) / max(len(strong), 1),
+                           edges_true=n_true, edges_false=n_false,
+                           precision=n_true / max(n_true + n_false, 1),
                            check_s=time.perf_counter() - t)  # fmt: skip
                 if n == min(sizes):
-                    # the true exhaustive graph once: nothing strong outside overlapping pairs
-                    ex_ws = tmp / f"exhaustive{n}"
-                    ex_ws.mkdir()
-                    # the same base and features (reused, not extracted again)
-                    (ex_ws / "base.h5").symlink_to(ws / "base.h5")
-                    shutil.copy(ws / "features.h5", ex_ws / "features.h5")
-                    ecmd = VISMEM + ["build-graph", "-w", str(ex_ws), "-c", str(cfg_file),
-                                     "--jobs", str(a.jobs), "--pairs", "exhaustive", "--json",
-                                     "-q"]  # fmt: skip
-                    try:
-                        wall, _, out = run_measured(ecmd, a.timeout)
-                    except subprocess.TimeoutExpired:
-                        row["exhaustive_not_measured"] = f"more than {a.timeout:.0f} s"
-                        wall = None
-                    ex_strong = graph_edges(ex_ws / "graph.h5", STRONG) if wall else set()
-                    if wall:
+                    # the pairs retrieval alone picks (graph.expand off: the selection before
+                    # the expansion through verified neighbours), then the true exhaustive
+                    # graph once: nothing strong outside overlapping pairs
+                    seeds_file = tmp / f"seeds{n}.yaml"
+                    seeds_file.write_text(
+                        gcfg.replace("graph", replace(gcfg.graph, expand=False)).to_yaml()
+                    )
+                    for tag, cfile, mode in (("seeds_only", seeds_file, "retrieval"),
+                                             ("exhaustive", cfg_file, "exhaustive")):  # fmt: skip
+                        other = tmp / f"{tag}{n}"
+                        other.mkdir()
+                        # the same base and features (reused, not extracted again)
+                        (other / "base.h5").symlink_to(ws / "base.h5")
+                        shutil.copy(ws / "features.h5", other / "features.h5")
+                        ecmd = VISMEM + ["build-graph", "-w", str(other), "-c", str(cfile),
+                                         "--jobs", str(a.jobs), "--pairs", mode, "--json",
+                                         "-q"]  # fmt: skip
+                        try:
+                            wall, _, out = run_measured(ecmd, a.timeout)
+                        except subprocess.TimeoutExpired:
+                            row[f"{tag}_not_measured"] = f"more than {a.timeout:.0f} s"
+                            continue
+                        o_edges = graph_edges(other / "graph.h5")
+                        o_strong = graph_edges(other / "graph.h5", STRONG)
+                        o_true, o_false = edge_truth_counts(other, other / "graph.h5")
+                        row.update({
+                            f"{tag}_s": wall, f"{tag}_pairs": json.loads(out)["pairs_tested"],
+                            f"{tag}_edges": len(o_edges), f"{tag}_strong": len(o_strong),
+                            f"{tag}_strong_kept": len(strong & o_edges),
+                            f"{tag}_precision": o_true / max(o_true + o_false, 1),
+                        })  # fmt: skip
+                        if tag == "exhaustive":
                             row.update(
-                            exhaustive_s=wall, exhaustive_pairs=json.loads(out)["pairs_tested"],
-                            exhaustive_strong=len(ex_strong),
-                            exhaustive_strong_outside_overlap=len(ex_strong - strong),
-                            overlap_strong_not_exhaustive=len(strong - ex_strong),
-                        )
+                                exhaustive_strong_outside_overlap=len(o_strong - strong),
+                                overlap_strong_not_exhaustive=len(strong - o_strong),
+                                # the issue's own measure: the exhaustive graph's ≥ 50-inlier
+                                # edges that the retrieval graph has too
+                                exhaustive_strong_in_retrieval=len(o_strong & edges),
+                            )
             row["load_after"] = results.load()
             rows.append(row)
             rows.sort(key=lambda r: r["images"])
@@ -312,11 +364,32 @@ def report(a, rows: list[dict], sizes: list[int]) -> None:
                       for r in checked) or "—",
             None if worst is None else worst >= 0.95,
         ),
+        precision_target(checked),
     ]  # fmt: skip
     data = {"jobs": a.jobs, "rows": rows, "exponents": exps, "not_measured": not_measured}
     if not a.no_record:
         results.record("scaling", data, targets)
     write_md(a, rows, exps, not_measured, loads)
+
+
+def precision_target(checked: list[dict]) -> dict:
+    """The expansion must not cost the graph its precision: that of the pairs retrieval
+    alone picks (graph.expand off), measured on the smallest base, is the reference."""
+    ref = [r for r in checked if "seeds_only_precision" in r]
+    measured = ", ".join(
+        f"{r['images']}: {r['precision']:.3f} ({r['edges_false']} false of {r['edges']})"
+        for r in checked if "precision" in r
+    )  # fmt: skip
+    if ref:
+        r = ref[0]
+        measured += f"; retrieval alone at {r['images']}: {r['seeds_only_precision']:.3f}"
+    met = None if not ref else ref[0]["precision"] >= ref[0]["seeds_only_precision"]
+    return results.target(
+        "retrieval graph's edge precision (homography within 5 px of the truth)",
+        "≥ that of retrieval alone (graph.expand off)",
+        measured or "—",
+        met,
+    )
 
 
 def _f(x, fmt="{:.1f}") -> str:
@@ -333,20 +406,25 @@ def write_md(a, rows, exps, not_measured, loads) -> None:
         f"--sizes {a.sizes}{' --big' if a.big else ''} --jobs {a.jobs}`; load average (1 min) "
         f"{min(loads):.2f}–{max(loads):.2f} during the run (the machine is shared).",
         "",
-        "| images | pairs tested | edges | components | build-graph s | peak MB | index s | "
-        "index peak MB | ≥ 50-inlier edges kept |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| images | pairs tested (rounds) | edges | components | build-graph s | peak MB | "
+        "index s | index peak MB | ≥ 50-inlier pairs tested | ≥ 50-inlier edges kept | "
+        "edge precision |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         if "graph_s" not in r:
-            lines.append(f"| {r['images']} | not measured: {r['not_measured']} |||||||")
+            lines.append(f"| {r['images']} | not measured: {r['not_measured']} |||||||||")
             continue
         kept = (f"{r['strong_kept']} / {r['strong_edges']} ({100 * r['strong_share']:.1f} %)"
                 if "strong_share" in r else "not checked")  # fmt: skip
+        tested = (f"{r['strong_tested']} ({100 * r['strong_tested'] / r['strong_edges']:.1f} %)"
+                  if "strong_tested" in r else "—")  # fmt: skip
+        rounds = "+".join(map(str, r.get("pairs_rounds") or []))
         lines.append(
-            f"| {r['images']} | {r['pairs']} | {r['edges']} | {r['components']} | "
-            f"{r['graph_s']:.1f} | {r['graph_peak_mb']:.0f} | {_f(r.get('index_s'))} | "
-            f"{_f(r.get('index_peak_mb'), '{:.0f}')} | {kept} |"
+            f"| {r['images']} | {r['pairs']}{f' ({rounds})' if rounds else ''} | {r['edges']} | "
+            f"{r['components']} | {r['graph_s']:.1f} | {r['graph_peak_mb']:.0f} | "
+            f"{_f(r.get('index_s'))} | {_f(r.get('index_peak_mb'), '{:.0f}')} | {tested} | "
+            f"{kept} | {_f(r.get('precision'), '{:.3f}')} |"
         )
     lines += [
         "",
@@ -356,8 +434,37 @@ def write_md(a, rows, exps, not_measured, loads) -> None:
         f"{_f(exps['index_memory'], '{:.2f}')}.",
         "",
     ]
+    lines += [
+        "Pairs tested: retrieval's top_k per image, then each round of the expansion through "
+        "verified neighbours (graph.expand). ≥ 50-inlier pairs: the overlapping pairs that "
+        "build-graph's matcher accepts with ≥ 50 inliers (the reference); *tested* counts "
+        "those the selection matched, *kept* those that are edges of the graph after its "
+        "checks (issue 14). Edge precision: edges whose homography moves its inliers within "
+        "5 px (median) of the true plane homography.",
+        "",
+    ]
+    for r in rows:
+        if "seeds_only_pairs" in r:
+            lines += [
+                f"Retrieval alone at {r['images']} images (graph.expand off, the selection "
+                f"before the expansion): {r['seeds_only_pairs']} pairs, "
+                f"{r['seeds_only_edges']} edges, {r['seeds_only_strong_kept']} / "
+                f"{r['strong_edges']} ≥ 50-inlier edges kept, precision "
+                f"{r['seeds_only_precision']:.3f} ({r['seeds_only_s']:.1f} s).",
+                "",
+            ]
     ex = [r for r in rows if "exhaustive_s" in r]
     for r in ex:
+        if "exhaustive_strong_in_retrieval" in r:
+            lines += [
+                f"The exhaustive graph at {r['images']} images: {r['exhaustive_edges']} edges, "
+                f"precision {r['exhaustive_precision']:.3f}; of its {r['exhaustive_strong']} "
+                f"edges with ≥ {STRONG} inliers the retrieval graph has "
+                f"{r['exhaustive_strong_in_retrieval']} "
+                f"({100 * r['exhaustive_strong_in_retrieval'] / max(r['exhaustive_strong'], 1):.1f}"
+                " %).",
+                "",
+            ]
         lines += [
             f"Reference check at {r['images']} images: the exhaustive build-graph "
             f"({r['exhaustive_pairs']} pairs, {r['exhaustive_s']:.1f} s) has "

@@ -66,8 +66,8 @@ class GraphConfig:
     pairs: PairsMode = option(
         "auto",
         doc="candidate pairs: exhaustive (all n(n−1)/2), retrieval (each image with its top_k "
-        "retrieved images), sequential (a window over the name order); auto = exhaustive up to "
-        "exhaustive_max_images, retrieval above",
+        "retrieved images, then the pairs their edges predict: expand), sequential (a window "
+        "over the name order); auto = exhaustive up to exhaustive_max_images, retrieval above",
     )
     top_k: int = option(10, doc="retrieval: candidates matched per image", min=1)
     retrieval_index: Literal["exact", "ivf", "hnsw"] = option(
@@ -81,6 +81,27 @@ class GraphConfig:
     retrieval_nprobe: int = option(
         8, doc="retrieval: ivf lists visited per descriptor when picking the pairs", min=1
     )
+    expand: bool = option(
+        True,
+        doc="retrieval: then also match, round after round, the pairs that verified edges "
+        "predict to overlap (i – j and j – k verified: i_G_j · j_G_k carries k's frame into i)",
+    )
+    expand_min_overlap: float = option(
+        0.05, doc="retrieval expansion: least predicted share of an image's frame that the "
+        "other sees for the pair to be matched", min=0.0, max=1.0,
+    )  # fmt: skip
+    expand_min_inliers: int = option(
+        15, doc="retrieval expansion: least inliers of a verified edge used for predictions",
+        min=4,
+    )  # fmt: skip
+    expand_max_pairs_per_image: int = option(
+        150, doc="retrieval expansion: pairs any one image takes part in, at most (retrieved "
+        "ones included): the bound that keeps the cost linear in the number of images", min=1,
+    )  # fmt: skip
+    expand_rounds: int = option(
+        10, doc="retrieval expansion: rounds at most (it stops earlier when nothing new is "
+        "predicted)", min=1,
+    )  # fmt: skip
     window: int = option(
         5, doc="sequential: each image is matched with the next `window` ones", min=1
     )
@@ -578,21 +599,19 @@ def run(
                 )
             )
             ckpt = _Checkpoint(ws.root / "graph.partial", key)
-            todo = [(int(i), int(j)) for i, j in pairs if (int(i), int(j)) not in ckpt.done]
-            b = bar("match pairs", total=len(pairs))
-            b.update(len(pairs) - len(todo))
-            try:
-                verified = _verified(
-                    executor, ws.features, reader, todo, config.matching, g.seed, chunk=8
-                )
-                for res in verified:
-                    ckpt.add(res, g.checkpoint_pairs)
-                    b.update()
-            finally:
-                b.close()
-                with contextlib.suppress(Exception):
-                    ckpt.flush()
-    results = [ckpt.done[(int(i), int(j))] for i, j in pairs]
+            expansion = _expansion(mode, base, names, g)
+            rounds = []
+            while len(pairs):
+                _verify_round(executor, ws.features, reader, pairs, ckpt, config, len(rounds))
+                rounds.append(len(pairs))
+                if expansion is None:
+                    break
+                expansion.add(ckpt.done[(int(i), int(j))] for i, j in pairs)
+                if len(rounds) > g.expand_rounds:
+                    break
+                pairs = expansion.next_pairs()
+            tested = sorted(expansion.tested) if expansion is not None else pairs.tolist()
+    results = [ckpt.done[(int(i), int(j))] for i, j in tested]
     # the graph as a whole against false edges from repeated content (vismem.graph_checks)
     results, checks = graph_checks.apply_to_pairs(results, ws.base, ws.features, names, config)
 
@@ -605,10 +624,46 @@ def run(
         overwrite=overwrite,
     ) as f:
         _write_graph(f, base, names, results, mode, config, jobs, time.perf_counter() - t0)
+        if expansion is not None:
+            f.attrs["pairs_rounds"] = np.array(rounds, np.int64)
         graph_checks.write_checks(f, checks, config.graph_checks)
     ckpt.remove()
     logger.info("wrote %s", ws.graph)
     return ws.graph
+
+
+def _expansion(mode: str, base, names: list[str], g: GraphConfig):
+    """The expansion through verified neighbours of ``--pairs retrieval`` (None: the
+    pairs of the mode are all there is)."""
+    if mode != "retrieval" or not g.expand:
+        return None
+    from vismem.pair_expansion import Expansion
+
+    return Expansion(
+        np.array([base.size(nm) for nm in names], np.float64),
+        min_inliers=g.expand_min_inliers,
+        min_overlap=g.expand_min_overlap,
+        max_pairs_per_image=g.expand_max_pairs_per_image,
+    )
+
+
+def _verify_round(executor, features_path, reader, pairs, ckpt, config, round_no: int) -> None:
+    """Verify the pairs not yet in the checkpoint (a resumed run skips the others)."""
+    todo = [(int(i), int(j)) for i, j in pairs if (int(i), int(j)) not in ckpt.done]
+    b = bar("match pairs" if round_no == 0 else f"match pairs (round {round_no + 1})",
+            total=len(pairs))  # fmt: skip
+    b.update(len(pairs) - len(todo))
+    try:
+        verified = _verified(
+            executor, features_path, reader, todo, config.matching, config.graph.seed, chunk=8
+        )
+        for res in verified:
+            ckpt.add(res, config.graph.checkpoint_pairs)
+            b.update()
+    finally:
+        b.close()
+        with contextlib.suppress(Exception):
+            ckpt.flush()
 
 
 def edge_rule_text(mcfg) -> str:
@@ -681,6 +736,7 @@ def _write_graph(f, base, names, results, mode, config, jobs, seconds) -> None:
 def summary(path: Path, seconds: float | None = None) -> dict:
     """The ``--json`` summary of a written graph."""
     with open_artefact(path, GRAPH_SCHEMA) as f:
+        rounds = f.attrs.get("pairs_rounds")
         return {
             "stage": "build-graph",
             "graph": str(path),
@@ -690,6 +746,7 @@ def summary(path: Path, seconds: float | None = None) -> dict:
             "components": int(f.attrs["components"]),
             "rejected_conflicting": int(f.attrs.get("rejected_conflicting", 0)),
             "rejected_loops": int(f.attrs.get("rejected_loops", 0)),
+            **({} if rounds is None else {"pairs_rounds": [int(x) for x in rounds]}),
             "seconds": round(
                 float(seconds if seconds is not None else f["timing"].attrs["seconds"]), 3
             ),
