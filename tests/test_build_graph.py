@@ -224,7 +224,9 @@ def test_sequential_and_retrieval_pair_modes(tmp_path, small_base, paper_ws):
     for name in ("base.h5", "features.h5"):  # the features are up to date: reused
         shutil.copy(paper_ws / name, ws_r / name)
     cfg = load_config(PAPER)
-    build_graph.run(cfg.replace("graph", replace(cfg.graph, pairs="retrieval", top_k=6)), ws_r)
+    # retrieval alone (the expansion through verified neighbours is tested below)
+    graph = replace(cfg.graph, pairs="retrieval", top_k=6, expand=False)
+    build_graph.run(cfg.replace("graph", graph), ws_r)
     full = build_graph.read_graph(paper_ws / "graph.h5")
     ret = build_graph.read_graph(ws_r / "graph.h5")
     n = len(full.names)
@@ -242,6 +244,61 @@ def test_sequential_and_retrieval_pair_modes(tmp_path, small_base, paper_ws):
             best += 1
             hit += (i, j) in ret_edges
     assert best > 80 and hit >= 0.9 * best, (hit, best)
+
+
+def test_retrieval_expansion_finds_the_exhaustive_graphs_strong_edges(tmp_path, paper_ws):
+    """Four retrieved images an image are too few on the paper base (they find 40 % of its
+    strong edges); the expansion through verified neighbours matches the pairs their
+    homographies predict to overlap, and finds the edges exhaustive matching verifies with
+    >= 50 inliers, testing half the pairs."""
+    from vismem.features import FeatureReader
+
+    ws = tmp_path / "expand"
+    ws.mkdir()
+    for name in ("base.h5", "features.h5"):
+        shutil.copy(paper_ws / name, ws / name)
+    cfg = load_config(PAPER)
+    cfg = cfg.replace("graph", replace(cfg.graph, pairs="retrieval", top_k=4))
+    build_graph.run(cfg, ws)
+    full = build_graph.read_graph(paper_ws / "graph.h5")
+    ret = build_graph.read_graph(ws / "graph.h5")
+    strong = {
+        (i, j)
+        for i, j, m in zip(full.edge_i.tolist(), full.edge_j.tolist(), full.inliers.tolist(),
+                           strict=True)
+        if m >= 50
+    }  # fmt: skip
+    with FeatureReader(ws / "features.h5") as reader:
+        seeds, _ = build_graph.select_pairs(ret.names, reader, cfg)
+    seeds = set(map(tuple, seeds.tolist()))
+    tested = set(zip(ret.pairs["i"].tolist(), ret.pairs["j"].tolist(), strict=True))
+    edges = set(zip(ret.edge_i.tolist(), ret.edge_j.tolist(), strict=True))
+    assert len(strong) > 60
+    assert len(strong & seeds) < 0.6 * len(strong)  # retrieval alone misses many
+    assert strong <= tested  # every strong pair is matched (so verified as exhaustive does)
+    assert len(strong & edges) >= 0.95 * len(strong)  # and kept by the graph's checks
+    assert len(tested) < 0.6 * len(full.pairs["i"])
+    with h5py.File(ws / "graph.h5") as f:
+        rounds = f.attrs["pairs_rounds"].tolist()
+    assert rounds[0] == len(seeds) and len(rounds) >= 2 and sum(rounds) == len(tested)
+
+
+def test_bad_expansion_options_name_the_key(tmp_path, small_base):
+    ws = _ws_with_base(tmp_path, small_base, "bad")
+    before = sorted(p.name for p in ws.iterdir())
+    for graph, words in (
+        ({"expand_min_overlap": 1.5}, ["graph.expand_min_overlap", "1"]),
+        ({"expand_max_pairs_per_image": 0}, ["graph.expand_max_pairs_per_image"]),
+        ({"expand": "often"}, ["graph.expand"]),
+        ({"expand_round": 3}, ["expand_round", "expand_rounds"]),
+    ):
+        cfg_file = tmp_path / "bad.yaml"
+        cfg_file.write_text(json.dumps({"graph": graph}))
+        r = _invoke("build-graph", "-w", ws, "-c", cfg_file, "--pairs", "retrieval")
+        assert r.exit_code == 2, (graph, r.stderr)
+        assert all(w in r.stderr for w in words), (graph, r.stderr)
+        assert "Traceback" not in r.stderr + r.stdout
+    assert sorted(p.name for p in ws.iterdir()) == before
 
 
 # --- folders of photos through the CLI ---------------------------------------------------

@@ -32,6 +32,7 @@ cues, applied by build-graph after every pair is verified, tell them apart:
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import time
 from dataclasses import dataclass, field
@@ -504,6 +505,46 @@ class CheckResults:
         return int(sum(r == REASON_LOOPS for r in self.reason))
 
 
+@dataclass
+class ConflictVerdict:
+    """The conflicting-observation check of one accepted pair: it depends on that pair
+    alone (its images, homography, inliers and seed), so it can be computed as soon as the
+    pair is verified (build-graph's retrieval expansion does, round by round)."""
+
+    accepted: bool
+    reason: str
+    agreement: Agreement
+    refits: int
+    G: np.ndarray
+    inliers: np.ndarray
+    #: the homographies rejected, on their own inliers
+    refuted: list
+
+
+def _conflict_check(pair, r: int, images, keypoints, cfg, rematch) -> ConflictVerdict:
+    i, j, G, inl, _, reason = pair
+    rejected: list[np.ndarray] = []
+    refuted: list[_Edge] = []
+    accepted = True
+    while True:
+        ag = overlap_agreement(images(i), images(j), G, keypoints(i)[inl[:, 0]], cfg)
+        if not ag.conflicting(cfg):
+            break
+        rejected.append(G)
+        kp_i, kp_j = keypoints(i)[inl[:, 0]], keypoints(j)[inl[:, 1]]
+        refuted.append(_Edge(i, j, np.asarray(G, np.float64), kp_i, kp_j, 0.0))
+        again = None
+        if rematch is not None and len(rejected) <= cfg.conflict_retries:
+            again = rematch(r, tuple(rejected))
+        if again is None:
+            accepted = False
+            reason = REASON_CONFLICTING
+            break
+        G, inl = again
+    refits = len(rejected) if accepted else 0
+    return ConflictVerdict(accepted, reason, ag, refits, G, inl, refuted)
+
+
 def check_edges(
     pairs: list[tuple[int, int, np.ndarray, np.ndarray, bool, str]],
     images,
@@ -511,6 +552,7 @@ def check_edges(
     sizes: list[tuple[int, int]],
     cfg: GraphChecksConfig,
     rematch=None,
+    known: dict | None = None,
 ) -> CheckResults:
     """Run both checks over the verified pairs.
 
@@ -518,6 +560,7 @@ def check_edges(
     pair; ``images(k)`` the grey image of node k; ``keypoints(k)`` its (N, 2) keypoints;
     ``rematch(row, rejected_Gs)`` fits the pair again without the matches those
     homographies explain: (G, inliers) if that passes the edge rule, else None.
+    ``known``: {(i, j): ConflictVerdict} already computed (by :func:`conflict_verdicts`).
     Deterministic: the result depends only on the pairs, the images and the config.
     """
     t0 = time.perf_counter()
@@ -532,27 +575,16 @@ def check_edges(
     )  # fmt: skip
     if cfg.conflicting:
         for r in progress(np.flatnonzero(accepted), "check overlaps"):
-            i, j, G, inl = pairs[r][:4]
-            rejected: list[np.ndarray] = []
-            while True:
-                ag = overlap_agreement(images(i), images(j), G, keypoints(i)[inl[:, 0]], cfg)
-                if not ag.conflicting(cfg):
-                    break
-                rejected.append(G)
-                kp_i, kp_j = keypoints(i)[inl[:, 0]], keypoints(j)[inl[:, 1]]
-                res.refuted.append(_Edge(i, j, np.asarray(G, np.float64), kp_i, kp_j, 0.0))
-                again = None
-                if rematch is not None and len(rejected) <= cfg.conflict_retries:
-                    again = rematch(r, tuple(rejected))
-                if again is None:
-                    accepted[r] = False
-                    reason[r] = REASON_CONFLICTING
-                    break
-                G, inl = again
+            v = (known or {}).get((pairs[r][0], pairs[r][1]))
+            if v is None:
+                v = _conflict_check(pairs[r], r, images, keypoints, cfg, rematch)
+            res.refuted.extend(v.refuted)
+            accepted[r], reason[r] = v.accepted, v.reason
+            ag = v.agreement
             res.agree_inside[r], res.agree_outside[r] = ag.inside, ag.outside
             res.windows_inside[r], res.windows_outside[r] = ag.n_inside, ag.n_outside
-            res.refits[r] = len(rejected) if accepted[r] else 0
-            res.G[r], res.inliers[r] = G, inl
+            res.refits[r] = v.refits
+            res.G[r], res.inliers[r] = v.G, v.inliers
     res.seconds_conflicting = time.perf_counter() - t0
     if cfg.loops:
         rows = np.flatnonzero(accepted)
@@ -574,14 +606,51 @@ def check_edges(
     return res
 
 
-def apply_to_pairs(
+def _checked(r: tuple) -> tuple:
+    """A verified pair's record as the checks take it."""
+    return (r[0], r[1], r[2], np.asarray(r[3]).reshape(-1, 2), r[5], r[6])
+
+
+def conflict_verdicts(
     results: list[tuple], base_path, features_path, names: list[str], config
+) -> dict[tuple[int, int], ConflictVerdict]:
+    """The conflicting-observation check of each accepted pair of ``results`` (build-graph's
+    records), as :func:`apply_to_pairs` computes it; pass them to it as ``known``."""
+    cfg = config.graph_checks
+    if not cfg.conflicting:
+        return {}
+    with _sources(results, base_path, features_path, names, config) as (image, kp, rematch, _):
+        return {
+            (r[0], r[1]): _conflict_check(_checked(r), k, image, kp, cfg, rematch)
+            for k, r in enumerate(results)
+            if r[5]
+        }
+
+
+def apply_to_pairs(
+    results: list[tuple], base_path, features_path, names: list[str], config, known=None
 ) -> tuple[list[tuple], CheckResults]:
     """build-graph's one call: ``results`` are its verified pairs (i, j, G, inliers,
     tentative, accepted, reason, seconds), in order; the images are read from ``base.h5``
     and the features from ``features.h5`` as the checks need them (never all in memory).
+    ``known``: the :func:`conflict_verdicts` of some of them, already computed.
     Returns the pairs with the checks' verdicts (and, for a pair refitted, its new
     homography and inliers) and the :class:`CheckResults` to record."""
+    with _sources(results, base_path, features_path, names, config) as (image, kp, rematch, sz):
+        res = check_edges(
+            [_checked(r) for r in results], image, kp, sz, config.graph_checks, rematch, known
+        )
+    out = [
+        (r[0], r[1], res.G[k], res.inliers[k], r[4], bool(res.accepted[k]), res.reason[k], *r[7:])
+        for k, r in enumerate(results)
+    ]
+    return out, res
+
+
+@contextlib.contextmanager
+def _sources(results: list[tuple], base_path, features_path, names: list[str], config):
+    """(image(k), keypoints(k), rematch(row, rejected), sizes) over base.h5 and
+    features.h5, read as the checks need them."""
     import functools
 
     import h5py
@@ -613,22 +682,11 @@ def apply_to_pairs(
                 return None
             return np.asarray(pm.a_G_b, np.float64), pm.inliers_idx.astype(np.int32)
 
-        res = check_edges(
-            [(r[0], r[1], r[2], np.asarray(r[3]).reshape(-1, 2), r[5], r[6]) for r in results],
-            image,
-            keypoints,
-            [
-                (int(fb["images"][nm].attrs["width"]), int(fb["images"][nm].attrs["height"]))
-                for nm in names
-            ],  # fmt: skip
-            config.graph_checks,
-            rematch,
-        )
-    out = [
-        (r[0], r[1], res.G[k], res.inliers[k], r[4], bool(res.accepted[k]), res.reason[k], *r[7:])
-        for k, r in enumerate(results)
-    ]
-    return out, res
+        sizes = [
+            (int(fb["images"][nm].attrs["width"]), int(fb["images"][nm].attrs["height"]))
+            for nm in names
+        ]  # fmt: skip
+        yield image, keypoints, rematch, sizes
 
 
 def write_checks(f, res: CheckResults, cfg: GraphChecksConfig) -> None:

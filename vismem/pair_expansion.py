@@ -6,14 +6,15 @@ Verified edges say where the others are: if i – j and j – k are edges, the p
 homographies compose, ``i_G_k = i_G_j · j_G_k`` (points of k into i, through j's view of
 the plane), and carrying a grid over k's frame through it predicts how much of k the
 image i sees before the two are ever matched. Pairs predicted to overlap are matched,
-the largest predicted overlaps first; their edges predict further pairs, round after
-round, until no new pair is predicted. This is COLMAP's transitive matching (match i – k
-for verified i – j, j – k) with a geometric prediction in front, and with a bound on the
-pairs any one image takes part in, so that the pairs tested grow as the number of images
-for a bounded density of views, whatever the base.
+those predicted through the most images first, then the largest predicted overlaps; their
+edges predict further pairs, round after round, until no new pair is predicted. This is
+COLMAP's transitive matching (match i – k for verified i – j, j – k) with a geometric
+prediction in front, and with a bound on the pairs any one image takes part in, so that
+the pairs tested grow as the number of images for a bounded density of views, whatever
+the base.
 
 The result depends only on the verified pairs and the config (never on the order of
-work): each round's candidates are ranked by predicted overlap, ties by the pair.
+work): each round's candidates are ranked as said, ties by the pair.
 """
 
 from __future__ import annotations
@@ -100,10 +101,10 @@ class Expansion:
             self.adj[j][i] = _normalised(np.linalg.inv(G))
             self._touched.update((i, j))
 
-    def _predicted(self) -> dict[tuple[int, int], float]:
+    def _predicted(self) -> dict[tuple[int, int], tuple[int, float]]:
         """Untested pairs (i < k) two usable edges away through an image that gained an
-        edge since the last round, with their largest predicted overlap."""
-        best: dict[tuple[int, int], float] = {}
+        edge since the last round: (images j predicting them, largest predicted overlap)."""
+        best: dict[tuple[int, int], tuple[int, float]] = {}
         for j in sorted(self._touched):
             L = sorted(self.adj[j])
             if len(L) < 2:
@@ -122,15 +123,19 @@ class Expansion:
             j_G_k = np.stack([self.adj[j][k] for k in Lk.tolist()])
             ov = frame_overlap(i_G_j @ j_G_k, self.sizes[Lk], self.sizes[Li], self.grid)
             for i, k, o in zip(Li.tolist(), Lk.tolist(), ov.tolist(), strict=True):
-                if o >= self.min_overlap and o > best.get((i, k), -1.0):
-                    best[(i, k)] = o
+                if o >= self.min_overlap:
+                    n, o0 = best.get((i, k), (0, 0.0))
+                    best[(i, k)] = (n + 1, max(o, o0))
         self._touched = set()
         return best
 
     def next_pairs(self) -> np.ndarray:
-        """(P, 2) the next round's pairs, sorted: the predicted ones, largest overlap first,
-        each taken while both its images are under the per-image bound."""
-        ranked = sorted(self._predicted().items(), key=lambda kv: (-kv[1], kv[0]))
+        """(P, 2) the next round's pairs, sorted: the predicted ones, each taken while both
+        its images are under the per-image bound; first those predicted through the most
+        images, then the largest predicted overlaps (a true neighbour shares many
+        neighbours with the image; a copy of its place elsewhere, seen through a false edge
+        from repeated content, few of them until its own neighbourhood is matched)."""
+        ranked = sorted(self._predicted().items(), key=lambda kv: (-kv[1][0], -kv[1][1], kv[0]))
         count = self.count.copy()
         out = []
         for (i, k), _ in ranked:

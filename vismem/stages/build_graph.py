@@ -95,7 +95,7 @@ class GraphConfig:
         min=4,
     )  # fmt: skip
     expand_max_pairs_per_image: int = option(
-        150, doc="retrieval expansion: pairs any one image takes part in, at most (retrieved "
+        100, doc="retrieval expansion: pairs any one image takes part in, at most (retrieved "
         "ones included): the bound that keeps the cost linear in the number of images", min=1,
     )  # fmt: skip
     expand_rounds: int = option(
@@ -600,20 +600,27 @@ def run(
             )
             ckpt = _Checkpoint(ws.root / "graph.partial", key)
             expansion = _expansion(mode, base, names, g)
-            rounds = []
+            rounds, verdicts = [], {}
             while len(pairs):
                 _verify_round(executor, ws.features, reader, pairs, ckpt, config, len(rounds))
                 rounds.append(len(pairs))
                 if expansion is None:
                     break
-                expansion.add(ckpt.done[(int(i), int(j))] for i, j in pairs)
+                done = [ckpt.done[(int(i), int(j))] for i, j in pairs]
+                # an edge predicts only once it survived the check of its own overlap: a
+                # repeated photo's false edges would otherwise predict the whole base
+                found = graph_checks.conflict_verdicts(done, ws.base, ws.features, names, config)
+                verdicts.update(found)
+                expansion.add(_checked_record(r, verdicts) for r in done)
                 if len(rounds) > g.expand_rounds:
                     break
                 pairs = expansion.next_pairs()
             tested = sorted(expansion.tested) if expansion is not None else pairs.tolist()
     results = [ckpt.done[(int(i), int(j))] for i, j in tested]
     # the graph as a whole against false edges from repeated content (vismem.graph_checks)
-    results, checks = graph_checks.apply_to_pairs(results, ws.base, ws.features, names, config)
+    results, checks = graph_checks.apply_to_pairs(
+        results, ws.base, ws.features, names, config, known=verdicts
+    )
 
     # 3. graph.h5
     with write_artefact(
@@ -645,6 +652,12 @@ def _expansion(mode: str, base, names: list[str], g: GraphConfig):
         min_overlap=g.expand_min_overlap,
         max_pairs_per_image=g.expand_max_pairs_per_image,
     )
+
+
+def _checked_record(r: tuple, verdicts: dict) -> tuple:
+    """A verified pair's record after its conflicting-observation check, if it had one."""
+    v = verdicts.get((r[0], r[1]))
+    return r if v is None else (r[0], r[1], v.G, v.inliers, r[4], v.accepted, v.reason)
 
 
 def _verify_round(executor, features_path, reader, pairs, ckpt, config, round_no: int) -> None:
