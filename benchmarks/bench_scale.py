@@ -14,7 +14,11 @@ density: a view every 0.06 m at 0.3 m, 640×480). For each size:
   overlap at all (ground truth, used only to score): a pair that sees no common plane
   cannot have 50 inliers of a correct homography. At 100 images the benchmark also runs
   the true exhaustive build-graph (all 4950 pairs) and checks that it has no ≥ 50-inlier
-  edge outside the overlapping pairs.
+  edge outside the overlapping pairs, and build-graph with retrieval alone
+  (``graph.expand: false``, the pairs before the expansion through verified neighbours);
+- per graph: the reference pairs the selection tested (pair recall, independent of the
+  graph's checks) and kept as edges, and the edge precision (an edge is true when its
+  homography moves its inliers within 5 px of the true plane homography).
 
 Growth exponents: least-squares slope of log(time) and log(memory) against log(images).
 Target: exponent ≤ 1.1 for build-graph with ``--pairs retrieval``.
