@@ -101,3 +101,79 @@ def test_approximate_search_recall_against_exact(rng, kind):
     _, Ie = exact.search(Q, 1)
     _, Ia = approx.search(Q, 1)
     assert np.mean(Ie[:, 0] == Ia[:, 0]) >= 0.9
+
+
+def _views(rng, n_images=30, per_image=400, dim=128, shared=0.5):
+    """SIFT-like descriptors (non-negative, unit norm) of overlapping views: image i shares
+    half its scene points with image i+1, seen with a small perturbation, so neighbouring
+    images compete for a query's votes as overlapping photos do."""
+    n_points = n_images * per_image
+    points = np.abs(rng.normal(size=(n_points, dim))) ** 2
+    descs = []
+    for i in range(n_images):
+        own = np.arange(i * per_image, (i + 1) * per_image)
+        nxt = own[: int(shared * per_image)] + per_image
+        pts = np.concatenate([own, nxt % n_points])
+        d = points[pts] + 0.05 * np.abs(rng.normal(size=(len(pts), dim)))
+        descs.append((d / np.linalg.norm(d, axis=1, keepdims=True)).astype(np.float32))
+    return descs
+
+
+def _voted(index, queries):
+    return [index.query(q, top=1)[0][0] for q in queries]
+
+
+def test_compressed_kind_keeps_the_voted_image_of_exact_search(rng):
+    descs = _views(rng)
+    names = [f"im{i:02d}" for i in range(len(descs))]
+    exact = VoteIndex.build(descs, names, IndexConfig())
+    sq8 = VoteIndex.build(descs, names, IndexConfig(kind="ivf_sq8", ivf_nprobe=16))
+    # a query: 300 of an image's descriptors, re-observed with noise
+    queries = []
+    for i in range(len(descs)):
+        q = descs[i][rng.choice(len(descs[i]), 300, replace=False)]
+        q = q + 0.03 * np.abs(rng.normal(size=q.shape)).astype(np.float32)
+        queries.append((q / np.linalg.norm(q, axis=1, keepdims=True)).astype(np.float32))
+    want = _voted(exact, queries)
+    got = _voted(sq8, queries)
+    assert np.mean(np.array(got) == np.array(want)) >= 0.95
+    # the descriptors themselves are not kept: the codes are a quarter of their size
+    assert sq8.descriptors.shape == (0, 128) and len(sq8) == len(exact)
+    blob = sq8.to_arrays()["faiss_index"]
+    assert blob.nbytes < 0.35 * exact.descriptors.nbytes
+    # the codes alone (every list scanned): the nearest base descriptor is exact search's for
+    # ≥ 90 % of the query descriptors (0.93 here; FAISS's 64-byte IVF-PQ gives 0.78, and the
+    # near-copies of a point in overlapping views are what it confuses)
+    Q = np.concatenate(queries[:5])
+    codes = VoteIndex.build(descs, names, IndexConfig(kind="ivf_sq8", ivf_nlist=16,
+                                                      ivf_nprobe=16))  # fmt: skip
+    assert np.mean(codes.search(Q, 1)[1][:, 0] == exact.search(Q, 1)[1][:, 0]) >= 0.9
+
+
+def test_compressed_kind_round_trips_and_streams(rng):
+    descs = _views(rng, n_images=8, per_image=300)
+    names = [f"im{i}" for i in range(8)]
+    cfg = IndexConfig(kind="ivf_sq8", k_votes=5)
+    index = VoteIndex.build(descs, names, cfg)
+    arrays = index.to_arrays()
+    assert arrays["descriptors"].shape[0] == 0 and "faiss_index" in arrays
+    again = VoteIndex.from_arrays(arrays, names, cfg)
+    ids = np.concatenate([np.full(len(d), i, np.int32) for i, d in enumerate(descs)])
+    # fed in blocks that cut across images, the index is the same one
+    X = np.concatenate(descs)
+    streamed = VoteIndex.build_streaming(
+        lambda: (X[s : s + 777] for s in range(0, len(X), 777)), ids, names, cfg, 128
+    )
+    for i in (0, 3, 7):
+        q = descs[i][:200]
+        assert again.query(q) == index.query(q) == streamed.query(q)
+        assert index.query(q)[0][0] in (i, i - 1)  # its own image, or the one sharing it
+    # a blob of another base is refused, not misread
+    with pytest.raises(BadInput, match="does not match"):
+        VoteIndex.from_arrays({**arrays, "image_ids": ids[:-5]}, names, cfg)
+
+
+def test_compressed_kind_refuses_binary_descriptors(rng):
+    descs = [rng.integers(0, 256, size=(600, 32), dtype=np.uint8) for _ in range(3)]
+    with pytest.raises(BadInput, match="ivf_sq8 quantises float descriptors"):
+        VoteIndex.build(descs, list("abc"), IndexConfig(kind="ivf_sq8"))

@@ -12,12 +12,23 @@ per image instead. Ranking: most votes first, ties broken by image name.
 Search is exact by default (FAISS ``IndexFlatL2``, or ``IndexBinaryFlat`` with
 Hamming distance for binary descriptors); ``ivf`` and ``hnsw`` are the
 approximate structures for large bases (10⁶ descriptors), whose recall against
-exact search the benchmark reports.
+exact search the benchmark reports. Those three keep every descriptor as it is
+(512 bytes a SIFT descriptor: 5 GB at 10⁷). ``ivf_sq8`` is the compressed kind
+for bases of 10⁷ descriptors: an inverted file whose lists hold each descriptor as
+an 8-bit scalar-quantised code (one byte a component, FAISS's
+``IndexIVFScalarQuantizer`` ``QT_8bit``), about 136 bytes a descriptor with its
+id. A SIFT component is a byte before RootSIFT, so 256 levels a component lose
+almost nothing, where product quantisation (FAISS ``IndexIVFPQ``, 16–64 bytes)
+confuses the near-identical descriptors of overlapping views and loses the voted
+image (bench_retrieval.py). It is built from a training sample and then fed the
+descriptors chunk by chunk (:meth:`VoteIndex.build_streaming`), and keeps no
+descriptor array.
 """
 
 from __future__ import annotations
 
 import os
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from typing import Literal
 
@@ -32,8 +43,11 @@ from vismem.options import option
 class IndexConfig:
     """The k-NN voting retrieval index over every base descriptor."""
 
-    kind: Literal["exact", "ivf", "hnsw"] = option(
-        "exact", doc="nearest-neighbour search: exact (default), ivf or hnsw (approximate)"
+    kind: Literal["exact", "ivf", "hnsw", "ivf_sq8"] = option(
+        "exact",
+        doc="nearest-neighbour search: exact (default); ivf or hnsw (approximate, keep every "
+        "descriptor); ivf_sq8 (approximate and compressed: an ivf of 8-bit codes, ~136 bytes a "
+        "descriptor, 1.4 GB for 10⁷ SIFT; float descriptors only)",
     )
     k_votes: int = option(5, doc="each query descriptor votes for its k nearest base descriptors",
                           min=1, max=1024)  # fmt: skip
@@ -42,22 +56,31 @@ class IndexConfig:
     )
     ivf_nlist: int = option(
         0,
-        doc="ivf: number of inverted lists; 0 = √(nprobe · descriptors), the cheapest search "
-        "(4·√N at nprobe 16)",
+        doc="ivf, ivf_sq8: number of inverted lists; 0 = √(nprobe · descriptors), the cheapest "
+        "search (4·√N at nprobe 16)",
         min=0,
     )
-    ivf_nprobe: int = option(16, doc="ivf: lists visited per query", min=1)
+    ivf_nprobe: int = option(16, doc="ivf, ivf_sq8: lists visited per query", min=1)
     ivf_train_points_per_list: int = option(
-        32, doc="ivf: k-means training sample, per list (training cost grows with it)", min=4
+        32,
+        doc="ivf, ivf_sq8: k-means training sample, per list (training cost grows with it)",
+        min=4,
     )
-    ivf_train_iters: int = option(10, doc="ivf: k-means iterations", min=1)
+    ivf_train_iters: int = option(10, doc="ivf, ivf_sq8: k-means iterations", min=1)
     hnsw_m: int = option(32, doc="hnsw: graph degree M", min=4, max=256)
     hnsw_ef_construction: int = option(80, doc="hnsw: efConstruction", min=8)
     hnsw_ef_search: int = option(128, doc="hnsw: efSearch (higher: better recall, slower)", min=1)
     threads: int = option(
         0, doc="FAISS threads for search; 0 = every core (hnsw builds on one, reproducibly)", min=0
     )
-    seed: int = option(1234, doc="seed of the ivf k-means training")
+    seed: int = option(1234, doc="seed of the ivf k-means training (and ivf_sq8's sample)")
+
+
+#: kinds whose FAISS structure stands for the descriptors: no descriptor array is kept
+COMPRESSED_KINDS = ("ivf_sq8",)
+#: below this many descriptors every kind searches exactly (an approximate structure would
+#: have too few points to train on)
+EXACT_BELOW = 1000
 
 
 def set_threads(n: int) -> None:
@@ -69,7 +92,8 @@ def set_threads(n: int) -> None:
 class VoteIndex:
     """Every base descriptor with its image id, and the search structure over them."""
 
-    #: (N, D) float32, or (N, bytes) uint8 for binary descriptors
+    #: (N, D) float32, or (N, bytes) uint8 for binary descriptors; (0, D) for a compressed
+    #: kind, whose FAISS structure holds the descriptors' codes instead
     descriptors: np.ndarray
     #: (N,) int32 image id of each descriptor (index into ``names``)
     image_ids: np.ndarray
@@ -82,8 +106,17 @@ class VoteIndex:
     def is_binary(self) -> bool:
         return self.descriptors.dtype == np.uint8
 
+    @property
+    def dim(self) -> int:
+        return int(self.descriptors.shape[1])
+
+    @property
+    def compressed(self) -> bool:
+        """Whether the FAISS structure stands for the descriptors (none kept)."""
+        return self.cfg.kind in COMPRESSED_KINDS and len(self) >= EXACT_BELOW
+
     def __len__(self) -> int:
-        return int(self.descriptors.shape[0])
+        return int(self.image_ids.shape[0])
 
     # -- construction ----------------------------------------------------------------------
 
@@ -111,8 +144,50 @@ class VoteIndex:
             [np.full(d.shape[0], i, np.int32) for i, d in enumerate(descriptors)]
             or [np.zeros(0, np.int32)]
         )
-        out = cls(np.ascontiguousarray(X), ids, list(names), cfg)
-        out._index = out._make_index()
+        return cls.from_arrays({"descriptors": X, "image_ids": ids}, list(names), cfg)
+
+    @classmethod
+    def build_streaming(
+        cls,
+        chunks: Callable[[], Iterable[np.ndarray]],
+        image_ids: np.ndarray,
+        names: list[str],
+        cfg: IndexConfig,
+        dim: int,
+    ) -> VoteIndex:
+        """A compressed index over descriptors that need not fit in memory as floats.
+
+        ``chunks()`` yields the base's float descriptors in order, in blocks of any size (the
+        ``image_ids``-th rows); it is called twice: once for a seeded training sample (the
+        k-means of the lists and the quantiser's ranges), once to add every block.
+        """
+        ids = np.ascontiguousarray(image_ids, np.int32)
+        out = cls(np.zeros((0, dim), np.float32), ids, list(names), cfg)
+        if not out.compressed:
+            X = np.concatenate([np.asarray(c, np.float32).reshape(-1, dim) for c in chunks()]
+                               or [np.zeros((0, dim), np.float32)])  # fmt: skip
+            return cls.from_arrays({"descriptors": X, "image_ids": ids}, list(names), cfg)
+        n = len(out)
+        nlist = out._nlist()
+        rng = np.random.default_rng(cfg.seed)
+        take = np.sort(rng.choice(n, min(n, nlist * cfg.ivf_train_points_per_list), False))
+        sample, at = [], 0
+        for c in chunks():
+            c = np.asarray(c, np.float32).reshape(-1, dim)
+            lo, hi = np.searchsorted(take, [at, at + len(c)])
+            sample.append(c[take[lo:hi] - at])
+            at += len(c)
+        if at != n:
+            raise BadInput(f"the base has {at} descriptors but {n} image ids.")
+        index = faiss.IndexIVFScalarQuantizer(
+            faiss.IndexFlatL2(dim), dim, nlist, faiss.ScalarQuantizer.QT_8bit
+        )
+        out._train(index, np.concatenate(sample))
+        del sample
+        index.nprobe = cfg.ivf_nprobe
+        for c in chunks():
+            out._add(index, np.ascontiguousarray(c, np.float32).reshape(-1, dim))
+        out._index = index
         return out
 
     def _nlist(self) -> int:
@@ -137,7 +212,7 @@ class VoteIndex:
         d = X.shape[1]
         if self.is_binary:
             bits = d * 8
-            if cfg.kind == "exact" or len(self) < 1000:
+            if cfg.kind == "exact" or len(self) < EXACT_BELOW:
                 index = faiss.IndexBinaryFlat(bits)
             elif cfg.kind == "ivf":
                 index = faiss.IndexBinaryIVF(faiss.IndexBinaryFlat(bits), bits, self._nlist())
@@ -149,7 +224,7 @@ class VoteIndex:
                 index.hnsw.efSearch = cfg.hnsw_ef_search
             self._add(index, X)
             return index
-        if cfg.kind == "exact" or len(self) < 1000:
+        if cfg.kind == "exact" or len(self) < EXACT_BELOW:
             index = faiss.IndexFlatL2(d)
         elif cfg.kind == "ivf":
             index = faiss.IndexIVFFlat(faiss.IndexFlatL2(d), d, self._nlist())
@@ -179,10 +254,10 @@ class VoteIndex:
     def search(self, descriptors: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
         """k nearest base descriptors of each query: (distances, base indices; −1 = none)."""
         Q = np.ascontiguousarray(descriptors, np.uint8 if self.is_binary else np.float32)
-        if Q.ndim != 2 or Q.shape[1] != self.descriptors.shape[1]:
+        if Q.ndim != 2 or Q.shape[1] != self.dim:
             raise BadInput(
                 f"query descriptors of shape {Q.shape} do not fit an index of "
-                f"{self.descriptors.shape[1]}-wide descriptors: extract them with the same "
+                f"{self.dim}-wide descriptors: extract them with the same "
                 "features config as the base."
             )
         if Q.shape[0] == 0 or len(self) == 0:
@@ -223,10 +298,11 @@ class VoteIndex:
     # -- storage ---------------------------------------------------------------------------
 
     def to_arrays(self) -> dict[str, np.ndarray]:
-        """Plain arrays for HDF5: descriptors, image ids, and the serialised FAISS structure
-        for approximate indexes (exact ones are rebuilt on load, which is as fast as reading)."""
+        """Plain arrays for HDF5: descriptors (none for a compressed kind), image ids, and the
+        serialised FAISS structure for approximate indexes (exact ones are rebuilt on load,
+        which is as fast as reading)."""
         out = {"descriptors": self.descriptors, "image_ids": self.image_ids}
-        if self.cfg.kind != "exact" and len(self) >= 1000:
+        if self.cfg.kind != "exact" and len(self) >= EXACT_BELOW:
             ser = faiss.serialize_index_binary if self.is_binary else faiss.serialize_index
             out["faiss_index"] = np.asarray(ser(self._index), np.uint8)
         return out
@@ -235,20 +311,34 @@ class VoteIndex:
     def from_arrays(
         cls, arrays: dict[str, np.ndarray], names: list[str], cfg: IndexConfig
     ) -> VoteIndex:
-        """Rebuild an index from :meth:`to_arrays`' output."""
+        """Rebuild an index from :meth:`to_arrays`' output, or build one from the full
+        descriptors and their image ids (no ``faiss_index``)."""
         X = np.ascontiguousarray(arrays["descriptors"])
         ids = np.asarray(arrays["image_ids"], np.int32)
-        if ids.shape[0] != X.shape[0] or (ids.size and int(ids.max()) >= len(names)):
-            raise BadInput("the index's image ids do not match its descriptors or image names.")
         out = cls(X, ids, list(names), cfg)
+        if out.is_binary and cfg.kind in COMPRESSED_KINDS:
+            raise BadInput(
+                f"index.kind {cfg.kind} quantises float descriptors (sift, paper); these are "
+                "binary (orb): use exact, ivf or hnsw, which search them by Hamming distance."
+            )
+        if ids.size and int(ids.max()) >= len(names):
+            raise BadInput("the index's image ids do not match its image names.")
         blob = arrays.get("faiss_index")
         if blob is not None and np.asarray(blob).size:
             de = faiss.deserialize_index_binary if out.is_binary else faiss.deserialize_index
             out._index = de(np.asarray(blob, np.uint8))
-            if cfg.kind == "ivf":
+            if out._index.ntotal != len(ids) or out._index.d != (
+                X.shape[1] * 8 if out.is_binary else X.shape[1]
+            ):
+                raise BadInput("the index's FAISS structure does not match its image ids.")
+            if cfg.kind in ("ivf", *COMPRESSED_KINDS):
                 out._index.nprobe = cfg.ivf_nprobe
             elif cfg.kind == "hnsw":
                 out._index.hnsw.efSearch = cfg.hnsw_ef_search
-        else:
-            out._index = out._make_index()
+            return out
+        if ids.shape[0] != X.shape[0]:
+            raise BadInput("the index's image ids do not match its descriptors.")
+        if out.compressed:
+            return cls.build_streaming(lambda: [X], ids, names, cfg, X.shape[1])
+        out._index = out._make_index()
         return out

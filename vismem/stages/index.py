@@ -3,7 +3,8 @@
 ``run(config, workspace)`` builds ``index.h5`` from ``features.h5``: every base
 descriptor with its image id, the features config that produced them (a query
 must be described the same way) and, for approximate structures, the
-serialised FAISS index. ``open_index(path)`` loads it;
+serialised FAISS index (for the compressed kind ``ivf_sq8`` that alone stands for
+the descriptors, which are then not stored). ``open_index(path)`` loads it;
 ``RetrievalIndex.query_image(image, top)`` extracts the query's descriptors with
 the stored features config and returns the images ranked by votes. ``query``
 answers ``vismem index --query`` without touching the workspace.
@@ -30,7 +31,7 @@ from vismem.features import FeatureConfig, FeatureReader, descriptor_shape, extr
 from vismem.lock import locks_workspace
 from vismem.log import logger
 from vismem.options import from_mapping, to_plain
-from vismem.retrieval import IndexConfig, VoteIndex
+from vismem.retrieval import COMPRESSED_KINDS, IndexConfig, VoteIndex
 from vismem.workspace import Workspace
 
 INDEX_SCHEMA = "vismem.index"
@@ -91,14 +92,21 @@ def run(config, workspace: Path, *, overwrite: bool = False) -> Path:
 
 
 def _vote_index(features: Path, cfg: IndexConfig) -> tuple[VoteIndex, list[str], FeatureConfig]:
-    """The vote index over every descriptor of ``features.h5``, read image by image into one
-    array (a base's descriptors are in memory once, not once per image and once together)."""
+    """The vote index over every descriptor of ``features.h5``, read image by image: into one
+    array (a base's descriptors are in memory once, not once per image and once together),
+    or, for a compressed kind, straight into its codes (the float descriptors are never all
+    in memory)."""
     with FeatureReader(features) as reader:
         names, fcfg = reader.names, reader.cfg
         d, dtype = descriptor_shape(fcfg)
         counts = [reader.count(n) for n in names]
-        X = np.empty((sum(counts), d), np.uint8 if dtype == np.uint8 else np.float32)
         ids = np.repeat(np.arange(len(names), dtype=np.int32), counts)
+        if cfg.kind in COMPRESSED_KINDS and dtype != np.uint8:
+            index = VoteIndex.build_streaming(
+                lambda: (reader.descriptors(n) for n in names), ids, names, cfg, d
+            )
+            return index, names, fcfg
+        X = np.empty((sum(counts), d), np.uint8 if dtype == np.uint8 else np.float32)
         at = 0
         for n, c in zip(names, counts, strict=True):
             X[at : at + c] = reader.descriptors(n)
@@ -139,6 +147,6 @@ def summary(path: Path) -> dict:
             "stage": "index",
             "index": str(path),
             "images": len(read_str_list(f, "names")),
-            "descriptors": int(f["descriptors"].shape[0]),
+            "descriptors": int(f["image_ids"].shape[0]),
             "kind": str(f.attrs["kind"]),
         }
