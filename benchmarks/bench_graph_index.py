@@ -316,7 +316,9 @@ def bench_recall(feats: dict) -> None:
     _RECALL.append(
         "strongest descriptors each are the queries; k = 5; recall@k = share of the exact k"
     )
-    _RECALL.append("neighbours found. Defaults: ivf nprobe 16, hnsw M 32, efSearch 128.")
+    d = IndexConfig()
+    _RECALL.append(f"neighbours found. Defaults: ivf nprobe {d.ivf_nprobe}, hnsw M {d.hnsw_m}, "
+                   f"efSearch {d.hnsw_ef_search}.")  # fmt: skip
     _RECALL.append("")
     _RECALL.append("| index | build s | search ms/query | recall@1 | recall@5 | same top-1 image |")
     _RECALL.append("|---|---|---|---|---|---|")

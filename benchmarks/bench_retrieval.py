@@ -1,22 +1,31 @@
 """Retrieval at 10⁵, 10⁶ and 10⁷ base descriptors (issue 13): query latency of a
 1000-descriptor query, recall@1 of the voted image against exact search, build time and
-resident memory, for exact, IVF, HNSW (vismem's ``VoteIndex``) and IVF-PQ.
+resident memory, for exact, IVF, HNSW and IVF-SQ8 (vismem's ``VoteIndex`` kinds ``ivf``,
+``hnsw``, ``ivf_sq8``) and FAISS's IVF-PQ.
 
 Descriptors: real RootSIFT descriptors of a rendered base (the tiled photo scene of
 ``bench_graph_index.py``, ``--images`` views, or the features.h5 given by ``--features``),
-less 5 held-out images whose 1000 strongest descriptors are the queries. 10⁵ and 10⁶ are the
-first images' descriptors. 10⁷ is more than this machine can render and describe in the
-time of a benchmark run, so it is made of the 10⁶ real ones and 9 perturbed copies of them
-(each copy a separate set of images; a copy is the descriptor plus Gaussian noise of σ =
-``--copy-sigma`` per component, clipped at 0 and L2-normalised as RootSIFT is), written to a
-memory-mapped file; its exact answers are computed chunk by chunk. Recall@1 of the voted
-image: the share of the queries whose top image is the exact search's top image.
+less ``--queries`` held-out images whose 1000 strongest descriptors are the queries (latency:
+the median over the first 5; recall: over all of them). 10⁵ and 10⁶ are the first images'
+descriptors. 10⁷ is more than this machine can render and describe in the time of a
+benchmark run, so it is made of the 10⁶ real ones and 9 perturbed copies of them (each copy a
+separate set of images; a copy is the descriptor plus Gaussian noise of σ = ``--copy-sigma``
+per component, clipped at 0 and L2-normalised as RootSIFT is). The copies are generated
+chunk by chunk from a seed, never all in memory: the exact answers are computed chunk by
+chunk, and ``ivf_sq8`` is trained on a sample and fed the chunks
+(``VoteIndex.build_streaming``). Recall@1 of the voted image: the share of the queries whose
+top image is the exact search's top image.
 
 IVF-PQ is FAISS's ``IndexIVFPQ`` (16 sub-quantisers of 8 bits: 16 bytes a descriptor) with the
-same vote; vismem's own index has no IVF-PQ kind (the ``index`` stage keeps every descriptor
-in memory), so this measures what such an index would give. At 10⁷ only exact (chunked) and
-IVF-PQ are measured: IVF-flat and HNSW would need ≥ 5 GB resident (HNSW also hours of build
-on 2 cores).
+same vote, measured at 10⁵ and 10⁶ only, to show what product quantisation does to the
+voted image. At 10⁷ only exact (chunked) and ``ivf_sq8`` are measured: IVF-flat and HNSW
+would need ≥ 5 GB resident (HNSW also hours of build on 2 cores). ``ivf_sq8``'s resident
+memory is measured, not computed: the built index is written to a file and freed, and the
+growth of the process's resident set when it is read back (as ``vismem index`` loads it) is
+reported, with the peak growth while building.
+
+Indexes are built on every core and queried on ``--threads`` (1 by default, as the
+build-graph workers run).
 
 Run: ``.venv/bin/python benchmarks/bench_retrieval.py [--sizes 1e5,1e6,1e7]``. Writes the
 ``retrieval`` section of benchmarks/results.json and docs/BENCHMARKS-retrieval.md.
@@ -25,10 +34,16 @@ Run: ``.venv/bin/python benchmarks/bench_retrieval.py [--sizes 1e5,1e6,1e7]``. W
 from __future__ import annotations
 
 import argparse
+import contextlib
+import ctypes
+import gc
 import os
 import sys
 import tempfile
+import threading
 import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -40,6 +55,9 @@ import results  # noqa: E402
 
 ROOT = HERE.parent
 OUT_MD = ROOT / "docs" / "BENCHMARKS-retrieval.md"
+#: a run of 10⁷ alone (``--sizes 1e7``) has its own section and table, so that it does not
+#: replace the 10⁵–10⁶ figures of ``make bench``
+OUT_MD_BIG = ROOT / "docs" / "BENCHMARKS-retrieval-1e7.md"
 TARGET_MS = {100_000: 50, 1_000_000: 200, 10_000_000: 500}
 K = 5
 
@@ -47,6 +65,74 @@ K = 5
 def rss_mb() -> float:
     with open("/proc/self/statm") as f:
         return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
+
+
+def trim() -> None:
+    """Give freed heap back to the system, so that resident-set growth measures what is held."""
+    with contextlib.suppress(OSError, AttributeError):
+        ctypes.CDLL("libc.so.6").malloc_trim(0)
+
+
+class PeakRSS:
+    """The peak resident set while the ``with`` block runs (sampled every 50 ms)."""
+
+    def __enter__(self):
+        self.start = self.peak = rss_mb()
+        self._stop = threading.Event()
+        self._t = threading.Thread(target=self._poll, daemon=True)
+        self._t.start()
+        return self
+
+    def _poll(self):
+        while not self._stop.wait(0.05):
+            self.peak = max(self.peak, rss_mb())
+
+    def __exit__(self, *exc):
+        self._stop.set()
+        self._t.join()
+        self.peak = max(self.peak, rss_mb())
+
+
+@dataclass
+class Base:
+    """n base descriptors with their image ids; ``chunks()`` yields them in order."""
+
+    n: int
+    ids: np.ndarray
+    n_images: int
+    chunks: Callable[[], Iterator[np.ndarray]]
+    X: np.ndarray | None = None  # the whole array, when it fits in memory
+
+
+def real_base(X: np.ndarray, ids: np.ndarray) -> Base:
+    return Base(len(X), ids, int(ids.max()) + 1,
+                lambda: (X[s : s + 500_000] for s in range(0, len(X), 500_000)), X)  # fmt: skip
+
+
+def copies_base(n: int, real: np.ndarray, real_ids: np.ndarray, sigma: float) -> Base:
+    """The real descriptors and perturbed copies of them up to n, generated chunk by chunk
+    from a seed (the same chunks at every call)."""
+    copies = int(np.ceil(n / len(real)))
+    n_img = int(real_ids.max()) + 1
+    ids = np.concatenate([real_ids + c * n_img for c in range(copies)])[:n]
+    step = 250_000
+
+    def chunks():
+        at = 0
+        for c in range(copies):
+            for s in range(0, len(real), step):
+                blk = real[s : s + step][: n - at]
+                if not len(blk):
+                    return
+                if c:
+                    rng = np.random.default_rng([7, c, s])
+                    blk = blk + rng.standard_normal(blk.shape, np.float32) * np.float32(sigma)
+                    np.maximum(blk, 0, out=blk)
+                    blk /= np.linalg.norm(blk, axis=1, keepdims=True)
+                at += len(blk)
+                yield np.ascontiguousarray(blk, np.float32)
+
+    return Base(n, ids, int(ids.max()) + 1, chunks)
 
 
 def real_descriptors(args, tmp: Path) -> tuple[list[np.ndarray], list[np.ndarray]]:
@@ -73,22 +159,23 @@ def real_descriptors(args, tmp: Path) -> tuple[list[np.ndarray], list[np.ndarray
     with FeatureReader(path) as r:
         per_image = [r.descriptors(nm) for nm in r.names]
     rng = np.random.default_rng(1)
-    held = set(rng.choice(len(per_image), 5, replace=False).tolist())
-    base = [d for k, d in enumerate(per_image) if k not in held]
-    queries = [per_image[k][:1000] for k in sorted(held)]
+    held = rng.choice(len(per_image), args.queries, replace=False).tolist()
+    base = [d for k, d in enumerate(per_image) if k not in set(held)]
+    queries = [per_image[k][:1000] for k in held]
     return base, queries
 
 
-def exact_top(X, ids, Q, k: int, chunk: int = 1_000_000):
-    """Exact k nearest (distances, global indices) over X (possibly a memmap), by chunks."""
+def exact_top(base: Base, Q, k: int):
+    """Exact k nearest (distances, global indices) over the base, chunk by chunk."""
     import faiss
 
     D = np.full((len(Q), k), np.inf, np.float32)
     I = np.full((len(Q), k), -1, np.int64)
-    for s in range(0, X.shape[0], chunk):
-        Xc = np.ascontiguousarray(X[s : s + chunk], np.float32)
-        d, i = faiss.knn(Q, Xc, k)
+    s = 0
+    for Xc in base.chunks():
+        d, i = faiss.knn(Q, np.ascontiguousarray(Xc, np.float32), k)
         i = i + s
+        s += len(Xc)
         Dall, Iall = np.concatenate([D, d], 1), np.concatenate([I, i], 1)
         o = np.argsort(Dall, axis=1, kind="stable")[:, :k]
         D, I = np.take_along_axis(Dall, o, 1), np.take_along_axis(Iall, o, 1)
@@ -119,66 +206,132 @@ def ivfpq(X, d: int, n: int, nprobe: int, seed: int = 1234):
     return index
 
 
-def bench_size(n: int, X, ids, n_images: int, queries, args) -> list[dict]:
+def loaded_resident(vi, tmp: Path) -> tuple[float, float]:
+    """(resident MB of the index read back from its file, file MB): the built index is
+    written out and freed first, so the growth is what a loaded index holds."""
+    import faiss
+
+    path = tmp / "index.faiss"
+    faiss.write_index(vi._index, str(path))
+    vi._index = None
+    gc.collect()
+    trim()
+    before = rss_mb()
+    vi._index = faiss.read_index(str(path))
+    vi._index.nprobe = vi.cfg.ivf_nprobe
+    grown = rss_mb() - before + vi.image_ids.nbytes / 2**20
+    size = path.stat().st_size / 2**20
+    path.unlink()
+    return grown, size
+
+
+def bench_size(base: Base, queries, args, tmp: Path) -> list[dict]:
     import faiss
 
     from vismem.retrieval import IndexConfig, VoteIndex, set_threads
 
-    d = X.shape[1]
+    n, ids, n_images = base.n, base.ids, base.n_images
+    d = queries[0].shape[1]
     Q = np.concatenate(queries)
     bounds = np.cumsum([0] + [len(q) for q in queries])
+    set_threads(0)
     t = time.perf_counter()
-    _, Ie = exact_top(X, ids, Q, K)
+    _, Ie = exact_top(base, Q, K)
     exact_all_s = time.perf_counter() - t
     exact_top_images = [top_image(Ie[bounds[q] : bounds[q + 1]], ids, n_images)
                         for q in range(len(queries))]  # fmt: skip
-    big = n > 2_000_000
+    big = base.X is None
     rows = [{"size": n, "index": "exact", "build_s": 0.0,
              "query_ms": 1e3 * exact_all_s / len(queries), "recall1_image": 1.0,
-             "recall1_descriptor": 1.0, "resident_mb": None if big else X.nbytes / 2**20,
-             "note": "chunked over a memory-mapped file" if big else ""}]  # fmt: skip
-    kinds = ["ivfpq"] if big else ["ivf", "hnsw", "ivfpq"]
+             "recall1_descriptor": 1.0, "resident_mb": None if big else base.X.nbytes / 2**20,
+             "note": ("chunked over generated copies, every core" if big else "every core") +
+             f"; time of all {len(queries)} queries / {len(queries)}"}]  # fmt: skip
+    print(n, "exact", f"{rows[-1]['query_ms']:.1f} ms", flush=True)
+    kinds = ["ivf_sq8"] if big else ["ivf", "hnsw", "ivf_sq8", "ivfpq"]
     for kind in kinds:
         if kind == "hnsw" and n > args.hnsw_max:
             rows.append({"size": n, "index": kind, "note": f"not measured: above --hnsw-max "
                          f"{args.hnsw_max:.0e}"})  # fmt: skip
             continue
-        before = rss_mb()
+        gc.collect()
+        trim()
+        set_threads(0)
         t = time.perf_counter()
-        if kind == "ivfpq":
-            set_threads(0)
-            index = ivfpq(X, d, n, args.pq_nprobe)
-            set_threads(args.threads)
-            search = index.search
-        else:
-            cfg = IndexConfig(kind=kind, threads=args.threads)
-            names = [str(i) for i in range(n_images)]
-            vi = VoteIndex.from_arrays({"descriptors": X, "image_ids": ids}, names, cfg)
-            index = vi._index
-            search = vi.search
+        with PeakRSS() as peak:
+            if kind == "ivfpq":
+                index = ivfpq(base.X, d, n, args.pq_nprobe)
+                search = index.search
+            else:
+                cfg = IndexConfig(kind=kind, threads=0)
+                names = [str(i) for i in range(n_images)]
+                if kind == "ivf_sq8":
+                    vi = VoteIndex.build_streaming(base.chunks, ids, names, cfg, d)
+                else:
+                    vi = VoteIndex.from_arrays({"descriptors": base.X, "image_ids": ids},
+                                               names, cfg)  # fmt: skip
+                vi.cfg = replace(cfg, threads=args.threads)  # queried on --threads
+                index = vi._index
+                search = vi.search
         build_s = time.perf_counter() - t
-        size_mb = faiss.serialize_index(index).nbytes / 2**20
-        lat, Ia_all = [], []
-        for q in queries:  # one query = one image's 1000 descriptors, timed alone
-            tq = time.perf_counter()
-            _, Ia = search(np.ascontiguousarray(q, np.float32), K)
-            lat.append((time.perf_counter() - tq) * 1e3)
-            Ia_all.append(Ia)
-        tops = [top_image(Ia, ids, n_images) for Ia in Ia_all]
-        Ia = np.concatenate(Ia_all)
-        rows.append({
-            "size": n, "index": kind, "build_s": build_s, "query_ms": float(np.median(lat)),
-            "query_ms_all": lat,
-            "recall1_image": float(np.mean(np.array(tops) == np.array(exact_top_images))),
-            "recall1_descriptor": float(np.mean(Ia[:, 0] == Ie[:, 0])),
-            "resident_mb": size_mb if kind == "ivfpq" else size_mb + X.nbytes / 2**20,
-            "process_rss_growth_mb": rss_mb() - before,
-            "note": "vismem VoteIndex (keeps the descriptors too)" if kind != "ivfpq"
-            else f"FAISS IndexIVFPQ, nlist {index.nlist}, 16×8 bits, nprobe {index.nprobe}",
-        })  # fmt: skip
-        print(rows[-1]["size"], kind, f"{rows[-1]['query_ms']:.1f} ms",
-              f"recall@1 image {rows[-1]['recall1_image']:.2f}", flush=True)
-        del index
+        set_threads(args.threads)
+        extra = {"build_peak_rss_growth_mb": peak.peak - peak.start}
+        if kind == "ivf_sq8":
+            del index
+            resident, size_mb = loaded_resident(vi, tmp)
+            index = vi._index
+            extra["index_file_mb"] = size_mb
+        else:
+            size_mb = faiss.serialize_index(index).nbytes / 2**20
+            resident = size_mb if kind == "ivfpq" else size_mb + base.X.nbytes / 2**20
+        note = {
+            "ivf": "vismem VoteIndex (keeps the descriptors too)",
+            "hnsw": "vismem VoteIndex (keeps the descriptors too)",
+            "ivf_sq8": "vismem VoteIndex, nlist {}: resident measured on loading".format(
+                getattr(index, "nlist", "")),
+            "ivfpq": "FAISS IndexIVFPQ, nlist {}, 16×8 bits, nprobe {}".format(
+                getattr(index, "nlist", ""), getattr(index, "nprobe", "")),
+        }[kind]  # fmt: skip
+        # the default search, then the same index searching twice as wide (a query-time
+        # setting: what recall the default leaves, for the price of its latency)
+        for wide in (False, True) if kind != "ivfpq" else (False,):
+            label = kind
+            if kind in ("ivf", "ivf_sq8"):
+                index.nprobe = vi.cfg.ivf_nprobe * (2 if wide else 1)
+                label += f" nprobe {index.nprobe}" + (" (wider)" if wide else "")
+            elif kind == "hnsw":
+                index.hnsw.efSearch = vi.cfg.hnsw_ef_search * (2 if wide else 1)
+                label += f" efSearch {index.hnsw.efSearch}" + (" (wider)" if wide else "")
+            lat, Ia_all = [], []
+            for q in queries:  # one query = one image's 1000 descriptors, timed alone
+                tq = time.perf_counter()
+                _, Ia = search(np.ascontiguousarray(q, np.float32), K)
+                lat.append((time.perf_counter() - tq) * 1e3)
+                Ia_all.append(Ia)
+            tops = [top_image(Ia, ids, n_images) for Ia in Ia_all]
+            # a missed query: its exact and approximate top images, with the exact votes of
+            # each (a near-tie of the exact vote, or a real loss)
+            misses = []
+            for q, (a_top, e_top) in enumerate(zip(tops, exact_top_images, strict=True)):
+                if a_top != e_top:
+                    v = np.bincount(ids[Ie[bounds[q] : bounds[q + 1]].ravel()],
+                                    minlength=n_images)  # fmt: skip
+                    misses.append({"query": q, "exact_top": e_top, "approx_top": a_top,
+                                   "exact_votes": [int(v[e_top]), int(v[a_top])]})  # fmt: skip
+            Ia = np.concatenate(Ia_all)
+            rows.append({
+                "size": n, "index": label, "build_s": build_s,
+                "query_ms": float(np.median(lat[:5])), "query_ms_all": lat[:5],
+                "recall1_image": float(np.mean(np.array(tops) == np.array(exact_top_images))),
+                "recall1_descriptor": float(np.mean(Ia[:, 0] == Ie[:, 0])),
+                "queries": len(queries), "misses": misses, "resident_mb": resident, **extra,
+                "note": note,
+            })  # fmt: skip
+            r = rows[-1]
+            print(n, label, f"build {build_s:.1f} s", f"{r['query_ms']:.1f} ms",
+                  f"recall@1 image {r['recall1_image']:.2f}",
+                  f"descr {r['recall1_descriptor']:.3f}", f"resident {resident:.0f} MB",
+                  f"misses {misses}", flush=True)  # fmt: skip
+        del index, search
         if kind != "ivfpq":
             del vi
     return rows
@@ -204,7 +357,8 @@ def report(a, sizes, rows, notes, load0) -> None:
         ))  # fmt: skip
     data = {"rows": rows, "notes": notes, "load": [load0, load1]}
     if not a.no_record:
-        results.record("retrieval", data, targets)
+        big_only = min(sizes) >= 10_000_000
+        results.record("retrieval_1e7" if big_only else "retrieval", data, targets)
     m = results.machine()
     lines = [
         "# Retrieval at 10⁵–10⁷ descriptors", "",
@@ -215,21 +369,25 @@ def report(a, sizes, rows, notes, load0) -> None:
         "",
         "Query = the 1000 strongest descriptors of a held-out image, k = 5 votes each, FAISS "
         f"on {a.threads or 'every'} thread(s) (builds on every core); latency = median over "
-        "the 5 queries; recall@1 = same top image as exact search (image) and same nearest "
-        "descriptor (descriptor); resident = the index's serialised size (plus the descriptors "
-        "the VoteIndex keeps).",
+        f"the first 5 queries; recall@1 over all {a.queries} = same top image as exact search "
+        "(image) and same nearest descriptor (descriptor); resident = the index's serialised "
+        "size (plus the descriptors the VoteIndex keeps), except for ivf_sq8: the measured "
+        "growth of the resident set on reading the index back from its file (plus its image "
+        "ids); build peak = the resident set's peak growth while building.",
         "",
         "| descriptors | index | build s | query ms | recall@1 image | recall@1 descriptor | "
-        "resident MB | note |", "|---|---|---|---|---|---|---|---|",
+        "resident MB | build peak MB | note |", "|---|---|---|---|---|---|---|---|---|",
     ]  # fmt: skip
     for r in rows:
         if "query_ms" not in r:
-            lines.append(f"| {r['size']:.0e} | {r['index']} | | | | | | {r['note']} |")
+            lines.append(f"| {r['size']:.0e} | {r['index']} | | | | | | | {r['note']} |")
             continue
         res = "—" if r.get("resident_mb") is None else f"{r['resident_mb']:.0f}"
+        pk = r.get("build_peak_rss_growth_mb")
+        pk = "—" if pk is None else f"{pk:.0f}"
         lines.append(f"| {r['size']:.0e} | {r['index']} | {r['build_s']:.1f} | "
                      f"{r['query_ms']:.1f} | {r['recall1_image']:.2f} | "
-                     f"{r['recall1_descriptor']:.3f} | {res} | {r['note']} |")  # fmt: skip
+                     f"{r['recall1_descriptor']:.3f} | {res} | {pk} | {r['note']} |")  # fmt: skip
     a.out.write_text("\n".join(lines) + "\n")
     print(f"wrote {a.out}")
 
@@ -240,12 +398,15 @@ def main() -> int:
     ap.add_argument("--features", type=Path, help="features.h5 to take real descriptors from")
     ap.add_argument("--images", type=int, default=625, help="rendered base (no --features)")
     ap.add_argument("--copy-sigma", type=float, default=0.02)
+    ap.add_argument("--queries", type=int, default=10,
+                    help="held-out query images (recall: all; latency: the first 5)")  # fmt: skip
     ap.add_argument("--pq-nprobe", type=int, default=32)
     ap.add_argument("--hnsw-max", type=float, default=1.1e6)
     ap.add_argument("--threads", type=int, default=1,
                     help="FAISS threads of the timed queries (0: every core; on a shared "
                     "machine 2 OpenMP threads wait for a busy core: 1 is the default)")  # fmt: skip
-    ap.add_argument("--out", type=Path, default=OUT_MD)
+    ap.add_argument("--out", type=Path, default=None,
+                    help=f"table ({OUT_MD.name}; {OUT_MD_BIG.name} for 1e7 alone)")  # fmt: skip
     ap.add_argument("--no-record", action="store_true")
     a, _ = ap.parse_known_args()
     import logging
@@ -255,41 +416,28 @@ def main() -> int:
     logging.getLogger("vismem").setLevel(logging.ERROR)
     progress.set_enabled(False)
     sizes = [int(float(s)) for s in a.sizes.split(",") if s]
+    if a.out is None:
+        a.out = OUT_MD_BIG if min(sizes) >= 10_000_000 else OUT_MD
     rows, notes = [], []
     load0 = results.load()
     with tempfile.TemporaryDirectory(prefix="vismem-retrieval-") as d:
         tmp = Path(d)
-        base, queries = real_descriptors(a, tmp)
-        real = np.concatenate(base)
-        real_ids = np.concatenate([np.full(len(b), i, np.int32) for i, b in enumerate(base)])
-        n_real_images = len(base)
+        per_image, queries = real_descriptors(a, tmp)
+        real = np.concatenate(per_image)
+        real_ids = np.concatenate([np.full(len(b), i, np.int32) for i, b in enumerate(per_image)])
+        n_real_images = len(per_image)
+        del per_image
         notes.append(f"{len(real)} real descriptors of {n_real_images} images")
         for n in sizes:
             if n <= len(real):
                 # whole images: the first ones up to n descriptors
-                X, ids = real[:n], real_ids[:n]
-                rows += bench_size(n, X, ids, int(ids.max()) + 1, queries, a)
-                report(a, sizes, rows, notes, load0)
-                continue
-            copies = int(np.ceil(n / len(real)))
-            path = tmp / f"x{n}.f32"
-            X = np.lib.format.open_memmap(path, "w+", np.float32, (copies * len(real), 128))
-            rng = np.random.default_rng(7)
-            ids = np.empty(copies * len(real), np.int32)
-            for c in range(copies):
-                for s in range(0, len(real), 200_000):
-                    blk = real[s : s + 200_000]
-                    if c:
-                        blk = np.maximum(blk + rng.normal(0, a.copy_sigma, blk.shape), 0)
-                        blk /= np.linalg.norm(blk, axis=1, keepdims=True)
-                    X[c * len(real) + s : c * len(real) + s + len(blk)] = blk
-                ids[c * len(real) : (c + 1) * len(real)] = real_ids + c * n_real_images
-            X.flush()
-            X, ids = X[:n], ids[:n]
-            notes.append(f"{n:.0e}: the real descriptors and {copies - 1} copies, σ "
-                         f"{a.copy_sigma} per component")  # fmt: skip
-            rows += bench_size(n, X, ids, int(ids.max()) + 1, queries, a)
-            del X
+                base = real_base(real[:n], real_ids[:n])
+            else:
+                base = copies_base(n, real, real_ids, a.copy_sigma)
+                notes.append(f"{n:.0e}: the real descriptors and {int(np.ceil(n / len(real))) - 1}"
+                             f" copies, σ {a.copy_sigma} per component")  # fmt: skip
+            rows += bench_size(base, queries, a, tmp)
+            del base
             report(a, sizes, rows, notes, load0)
     report(a, sizes, rows, notes, load0)
     return 0

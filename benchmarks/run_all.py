@@ -29,12 +29,14 @@ def plan(full: bool, big: bool) -> list[list[str]]:
         ["bench_colmap.py", "--repeats", "5" if full else "3"],
         ["bench_scale.py", "--sizes", "100,400,1600" if full else "100,400"]
         + (["--big"] if big else []),
-        ["bench_retrieval.py", "--sizes", "1e5,1e6,1e7" if full else "1e5,1e6"],
+        ["bench_retrieval.py", "--sizes", "1e5,1e6"],
         ["bench_batch_methods.py"],
         ["dask_lost_worker.py"],
     ]
     if full:
-        runs += [["batch_servo.py"], ["bench_repeated.py"]]
+        # 10⁷ in its own run: its own section of results.json and its own table
+        runs += [["bench_retrieval.py", "--sizes", "1e7"], ["batch_servo.py"],
+                 ["bench_repeated.py"]]  # fmt: skip
     return runs
 
 

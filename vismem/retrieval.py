@@ -57,10 +57,15 @@ class IndexConfig:
     ivf_nlist: int = option(
         0,
         doc="ivf, ivf_sq8: number of inverted lists; 0 = √(nprobe · descriptors), the cheapest "
-        "search (4·√N at nprobe 16)",
+        "search (2.8·√N at nprobe 8)",
         min=0,
     )
-    ivf_nprobe: int = option(16, doc="ivf, ivf_sq8: lists visited per query", min=1)
+    ivf_nprobe: int = option(
+        8,
+        doc="ivf, ivf_sq8: lists visited per query (8: the voted image of exact search at 10⁵–10⁷ "
+        "descriptors, bench_retrieval.py; 16 costs ~1.6× the time)",
+        min=1,
+    )
     ivf_train_points_per_list: int = option(
         32,
         doc="ivf, ivf_sq8: k-means training sample, per list (training cost grows with it)",
@@ -69,7 +74,12 @@ class IndexConfig:
     ivf_train_iters: int = option(10, doc="ivf, ivf_sq8: k-means iterations", min=1)
     hnsw_m: int = option(32, doc="hnsw: graph degree M", min=4, max=256)
     hnsw_ef_construction: int = option(80, doc="hnsw: efConstruction", min=8)
-    hnsw_ef_search: int = option(128, doc="hnsw: efSearch (higher: better recall, slower)", min=1)
+    hnsw_ef_search: int = option(
+        64,
+        doc="hnsw: efSearch (higher: better recall, slower; the time grows with it, hardly "
+        "with the base: 64 keeps exact search's voted image at 10⁵–10⁶, in half 128's time)",
+        min=1,
+    )
     threads: int = option(
         0, doc="FAISS threads for search; 0 = every core (hnsw builds on one, reproducibly)", min=0
     )
