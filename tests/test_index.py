@@ -14,6 +14,7 @@ from typer.testing import CliRunner
 from vismem.base import read_base
 from vismem.cli.main import app
 from vismem.config import load_config
+from vismem.errors import BadInput
 from vismem.features import read_features
 from vismem.retrieval import VoteIndex
 from vismem.sim.camera import (
@@ -147,3 +148,42 @@ def test_other_descriptors_through_the_pipeline(tmp_path, paper_ws, kind):
     base = read_base(ws / "base.h5")
     for name in ("h0_r00_c00", "h0_r02_c06", "h0_r04_c01"):
         assert index.query_image(base.images[name], top=1)[0][0] == name
+    if kind == "orb":  # the compressed kind quantises floats: binary descriptors are refused
+        before = sorted(p.name for p in ws.iterdir())
+        with pytest.raises(BadInput, match="ivf_sq8 quantises float descriptors"):
+            index_stage.run(cfg.replace("index", replace(cfg.index, kind="ivf_sq8")), ws,
+                            overwrite=True)  # fmt: skip
+        assert sorted(p.name for p in ws.iterdir()) == before
+
+
+def test_compressed_index_through_the_stage(tmp_path, paper_ws):
+    """ivf_sq8: index.h5 holds the FAISS codes and no descriptor array, and the loaded index
+    votes for the image a query was taken from as the exact one does."""
+    import shutil
+
+    ws = tmp_path / "sq8"
+    ws.mkdir()
+    for f in ("base.h5", "features.h5"):
+        shutil.copy(paper_ws / f, ws / f)
+    cfg = load_config(PAPER)
+    index_stage.run(cfg.replace("index", replace(cfg.index, kind="ivf_sq8")), ws)
+    loaded = index_stage.open_index(ws / "index.h5")
+    exact = index_stage.open_index(paper_ws / "index.h5")
+    assert loaded.votes.compressed and loaded.votes.descriptors.shape[0] == 0
+    summary = index_stage.summary(ws / "index.h5")
+    assert summary["kind"] == "ivf_sq8" and summary["descriptors"] == len(exact.votes)
+    assert (ws / "index.h5").stat().st_size < 0.5 * (paper_ws / "index.h5").stat().st_size
+    names, feats, _ = read_features(ws / "features.h5")
+    for k in (3, 7, 20):
+        q = feats[names[k]].descriptors[:300]
+        assert loaded.votes.query(q, top=1)[0][0] == exact.votes.query(q, top=1)[0][0] == k
+
+
+def test_cli_rejects_a_bad_index_kind(tmp_path, paper_ws):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("index:\n  kind: ivf_pq\n")
+    before = {p.name: p.stat().st_mtime_ns for p in paper_ws.iterdir()}
+    r = _invoke("index", "-w", paper_ws, "--config", bad, "--overwrite")
+    assert r.exit_code == 2 and "index.kind" in r.stderr and "ivf_sq8" in r.stderr
+    assert "Traceback" not in r.output
+    assert {p.name: p.stat().st_mtime_ns for p in paper_ws.iterdir()} == before
