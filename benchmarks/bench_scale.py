@@ -221,7 +221,17 @@ def main() -> int:
     ap.add_argument("--append", action="store_true",
                     help="keep the rows of other sizes already in results.json (a run split in "
                     "parts; each row keeps its own load)")  # fmt: skip
+    ap.add_argument("--report-only", action="store_true",
+                    help="measure nothing: rewrite the targets and docs/BENCHMARKS-scale.md "
+                    "from the rows in results.json (--sizes: the sizes the run meant to "
+                    "measure)")  # fmt: skip
     a, _ = ap.parse_known_args()
+    if a.report_only:
+        section = json.loads(results.RESULTS.read_text())["scaling"]
+        rows = section["rows"]
+        sizes = {int(x) for x in a.sizes.split(",") if x} | {r["images"] for r in rows}
+        report(a, rows, sorted(sizes), command=section["command"])
+        return 0
     import logging
 
     from vismem import progress
@@ -334,7 +344,7 @@ def main() -> int:
     return 0
 
 
-def report(a, rows: list[dict], sizes: list[int]) -> None:
+def report(a, rows: list[dict], sizes: list[int], command: str | None = None) -> None:
     done = {r["images"] for r in rows}
     measured = [r for r in rows if "graph_s" in r]
     ns = [r["images"] for r in measured]
@@ -365,15 +375,44 @@ def report(a, rows: list[dict], sizes: list[int]) -> None:
             f"retrieval graph keeps the ≥ {STRONG}-inlier edges (checked up to "
             f"{max((r['images'] for r in checked), default=0)} images)", "≥ 95 %",
             ", ".join(f"{r['images']}: {100 * r['strong_share']:.1f} % of {r['strong_edges']}"
+                      + (f" ({100 * r['strong_tested'] / r['strong_edges']:.1f} % tested)"
+                         if "strong_tested" in r else "")
+                      + (f"; the exhaustive graph keeps {r['exhaustive_strong_kept']}"
+                         if "exhaustive_strong_kept" in r else "")
                       for r in checked) or "—",
             None if worst is None else worst >= 0.95,
+            "kept = an edge of the graph after its checks (issue 14), which also reject true "
+            "edges: the exhaustive graph's share bounds any selection's",
         ),
+        *exhaustive_target(checked),
         precision_target(checked),
     ]  # fmt: skip
     data = {"jobs": a.jobs, "rows": rows, "exponents": exps, "not_measured": not_measured}
     if not a.no_record:
-        results.record("scaling", data, targets)
+        results.record("scaling", data, targets, command=command)
     write_md(a, rows, exps, not_measured, loads)
+
+
+def exhaustive_target(checked: list[dict]) -> list[dict]:
+    """The issue's own wording: the exhaustive graph's ≥ 50-inlier edges (false ones from
+    the scene's repeated photos included) that the retrieval graph has, where the
+    exhaustive graph was built (the smallest base)."""
+    ex = [r for r in checked if "exhaustive_strong_in_retrieval" in r]
+    if not ex:
+        return []
+    r = ex[0]
+    share = r["exhaustive_strong_in_retrieval"] / max(r["exhaustive_strong"], 1)
+    return [
+        results.target(
+            f"retrieval graph has the exhaustive graph's ≥ {STRONG}-inlier edges "
+            f"({r['images']} images)",
+            "≥ 95 %",
+            f"{100 * share:.1f} % of {r['exhaustive_strong']} "
+            f"({r['exhaustive_strong_outside_overlap']} of them join views that do not overlap)",
+            share >= 0.95,
+            "exhaustive matching of the larger bases is not run (hours)",
+        )
+    ]
 
 
 def precision_target(checked: list[dict]) -> dict:
@@ -387,6 +426,8 @@ def precision_target(checked: list[dict]) -> dict:
     if ref:
         r = ref[0]
         measured += f"; retrieval alone at {r['images']}: {r['seeds_only_precision']:.3f}"
+        if "exhaustive_precision" in r:
+            measured += f", exhaustive: {r['exhaustive_precision']:.3f}"
     met = None if not ref else ref[0]["precision"] >= ref[0]["seeds_only_precision"]
     return results.target(
         "retrieval graph's edge precision (homography within 5 px of the truth)",
