@@ -259,7 +259,7 @@ def main() -> int:
             capture_base.run_simulated(cfg, ws)
             row["capture_s"] = time.perf_counter() - t
             cfg_file = tmp / f"scale{n}.yaml"
-            gcfg = cfg.replace("graph", replace(cfg.graph, pairs="retrieval"))
+            gcfg = cfg.replace("graph", replace(cfg.graph, pairs="retrieval", expand=True))
             cfg_file.write_text(gcfg.to_yaml())
             cmd = VISMEM + ["build-graph", "-w", str(ws), "-c", str(cfg_file), "--jobs",
                             str(a.jobs), "--pairs", "retrieval", "--json", "-q"]  # fmt: skip

@@ -258,7 +258,7 @@ def test_retrieval_expansion_finds_the_exhaustive_graphs_strong_edges(tmp_path, 
     for name in ("base.h5", "features.h5"):
         shutil.copy(paper_ws / name, ws / name)
     cfg = load_config(PAPER)
-    cfg = cfg.replace("graph", replace(cfg.graph, pairs="retrieval", top_k=4))
+    cfg = cfg.replace("graph", replace(cfg.graph, pairs="retrieval", top_k=4, expand=True))
     build_graph.run(cfg, ws)
     full = build_graph.read_graph(paper_ws / "graph.h5")
     ret = build_graph.read_graph(ws / "graph.h5")

@@ -82,9 +82,10 @@ class GraphConfig:
         8, doc="retrieval: ivf lists visited per descriptor when picking the pairs", min=1
     )
     expand: bool = option(
-        True,
+        False,
         doc="retrieval: then also match, round after round, the pairs that verified edges "
-        "predict to overlap (i – j and j – k verified: i_G_j · j_G_k carries k's frame into i)",
+        "predict to overlap (i – j and j – k verified: i_G_j · j_G_k carries k's frame into i); "
+        "off by default: on repeated content its per-image bound fills with copies' pairs",
     )
     expand_min_overlap: float = option(
         0.05, doc="retrieval expansion: least predicted share of an image's frame that the "
