@@ -6,7 +6,9 @@ density: a view every 0.06 m at 0.3 m, 640×480). For each size:
 
 - ``vismem build-graph --pairs retrieval --jobs J`` and ``vismem index`` as commands, with
   their wall time and peak memory (resident set of the command and all its worker
-  processes together, sampled every 0.2 s);
+  processes together, sampled every 0.2 s). The graph is the one a user gets: retrieval's
+  top_k pairs (``graph.expand`` off, the default); ``--expand`` measures the expansion
+  through verified neighbours instead;
 - the edges an exhaustive graph would have with ≥ 50 inliers, and the share of them the
   retrieval graph keeps (target ≥ 95 %), up to 1600 images. Exhaustive matching of 1600
   images is 1.3 million pairs (hours on 2 cores), so the reference verifies, with
@@ -14,8 +16,9 @@ density: a view every 0.06 m at 0.3 m, 640×480). For each size:
   overlap at all (ground truth, used only to score): a pair that sees no common plane
   cannot have 50 inliers of a correct homography. At 100 images the benchmark also runs
   the true exhaustive build-graph (all 4950 pairs) and checks that it has no ≥ 50-inlier
-  edge outside the overlapping pairs, and build-graph with retrieval alone
-  (``graph.expand: false``, the pairs before the expansion through verified neighbours);
+  edge outside the overlapping pairs, and build-graph with the other selection
+  (``graph.expand`` on when the main graph has it off, and the reverse), up to
+  ``--variant-up-to`` images (100 by default: the expansion takes over 26 min at 400);
 - per graph: the reference pairs the selection tested (pair recall, independent of the
   graph's checks) and kept as edges, and the edge precision (an edge is true when its
   homography moves its inliers within 5 px of the true plane homography).
@@ -24,7 +27,7 @@ Growth exponents: least-squares slope of log(time) and log(memory) against log(i
 Target: exponent ≤ 1.1 for build-graph with ``--pairs retrieval``.
 
 Run: ``.venv/bin/python benchmarks/bench_scale.py [--sizes 100,400,1600] [--big]
-[--jobs N]``. Writes the ``scaling`` section of benchmarks/results.json and
+[--jobs N] [--expand]``. Writes the ``scaling`` section of benchmarks/results.json and
 docs/BENCHMARKS-scale.md. The default sizes take about 15–25 minutes on 2 cores; ``--big``
 adds 6400 images (retrieval only, no edge check; about as long again, or more).
 """
@@ -55,6 +58,9 @@ PAPER = ROOT / "configs" / "paper.yaml"
 OUT_MD = ROOT / "docs" / "BENCHMARKS-scale.md"
 VISMEM = [sys.executable, "-m", "vismem"]
 STRONG = 50  # inliers of an edge the retrieval graph must keep
+#: row-key prefix of the variant graph, by its graph.expand
+ALT = {False: "seeds_only", True: "expanded"}
+SELECTION = {False: "retrieval alone (graph.expand off)", True: "retrieval + expansion"}
 
 
 def _children() -> dict[int, list[int]]:
@@ -215,6 +221,14 @@ def main() -> int:
     ap.add_argument("--big", action="store_true", help="add 6400 images (retrieval only)")
     ap.add_argument("--check-up-to", type=int, default=1600, help="edge check up to this size")
     ap.add_argument("--jobs", type=int, default=os.cpu_count() or 1)
+    ap.add_argument(
+        "--expand",
+        action="store_true",
+        help="main graph with graph.expand on (default: off, the default config)",
+    )
+    ap.add_argument("--variant-up-to", type=int, default=100,
+                    help="also build the other selection (expand on/off) up to this "
+                    "size")  # fmt: skip
     ap.add_argument("--timeout", type=float, default=3600, help="per command, seconds")
     ap.add_argument("--out", type=Path, default=OUT_MD)
     ap.add_argument("--no-record", action="store_true")
@@ -252,14 +266,14 @@ def main() -> int:
         for n in sizes:
             if any(r["images"] == n for r in rows):
                 continue
-            row = {"images": n, "load_before": results.load()}
+            row = {"images": n, "expand": a.expand, "load_before": results.load()}
             cfg = scale_config(n)
             ws = tmp / f"base{n}"
             t = time.perf_counter()
             capture_base.run_simulated(cfg, ws)
             row["capture_s"] = time.perf_counter() - t
             cfg_file = tmp / f"scale{n}.yaml"
-            gcfg = cfg.replace("graph", replace(cfg.graph, pairs="retrieval", expand=True))
+            gcfg = cfg.replace("graph", replace(cfg.graph, pairs="retrieval", expand=a.expand))
             cfg_file.write_text(gcfg.to_yaml())
             cmd = VISMEM + ["build-graph", "-w", str(ws), "-c", str(cfg_file), "--jobs",
                             str(a.jobs), "--pairs", "retrieval", "--json", "-q"]  # fmt: skip
@@ -292,16 +306,22 @@ def main() -> int:
                            edges_true=n_true, edges_false=n_false,
                            precision=n_true / max(n_true + n_false, 1),
                            check_s=time.perf_counter() - t)  # fmt: skip
-                if n == min(sizes):
-                    # the pairs retrieval alone picks (graph.expand off: the selection before
-                    # the expansion through verified neighbours), then the true exhaustive
-                    # graph once: nothing strong outside overlapping pairs
-                    seeds_file = tmp / f"seeds{n}.yaml"
-                    seeds_file.write_text(
-                        gcfg.replace("graph", replace(gcfg.graph, expand=False)).to_yaml()
+                variants = []
+                if n <= a.variant_up_to:
+                    # the other selection: retrieval alone (graph.expand off) beside the
+                    # expansion, or the expansion beside retrieval alone
+                    tag = ALT[not a.expand]
+                    alt_file = tmp / f"{tag}{n}.yaml"
+                    alt_file.write_text(
+                        gcfg.replace("graph", replace(gcfg.graph, expand=not a.expand)).to_yaml()
                     )
-                    for tag, cfile, mode in (("seeds_only", seeds_file, "retrieval"),
-                                             ("exhaustive", cfg_file, "exhaustive")):  # fmt: skip
+                    variants.append((tag, alt_file, "retrieval"))
+                if n == min(sizes):
+                    # the true exhaustive graph once: nothing strong outside overlapping pairs
+                    variants.append(("exhaustive", cfg_file, "exhaustive"))
+                variant_edges = {}
+                if variants:
+                    for tag, cfile, mode in variants:
                         other = tmp / f"{tag}{n}"
                         other.mkdir()
                         # the same base and features (reused, not extracted again)
@@ -315,13 +335,14 @@ def main() -> int:
                         except subprocess.TimeoutExpired:
                             row[f"{tag}_not_measured"] = f"more than {a.timeout:.0f} s"
                             continue
-                        o_edges = graph_edges(other / "graph.h5")
+                        o_edges = variant_edges[tag] = graph_edges(other / "graph.h5")
                         o_strong = graph_edges(other / "graph.h5", STRONG)
                         o_true, o_false = edge_truth_counts(other, other / "graph.h5")
                         row.update({
                             f"{tag}_s": wall, f"{tag}_pairs": json.loads(out)["pairs_tested"],
                             f"{tag}_edges": len(o_edges), f"{tag}_strong": len(o_strong),
                             f"{tag}_strong_kept": len(strong & o_edges),
+                            f"{tag}_strong_tested": len(strong & tested_pairs(other / "graph.h5")),
                             f"{tag}_precision": o_true / max(o_true + o_false, 1),
                         })  # fmt: skip
                         if tag == "exhaustive":
@@ -332,6 +353,9 @@ def main() -> int:
                                 # edges that the retrieval graph has too
                                 exhaustive_strong_in_retrieval=len(o_strong & edges),
                             )
+                            for vt, ve in variant_edges.items():
+                                if vt != tag:
+                                    row[f"exhaustive_strong_in_{vt}"] = len(o_strong & ve)
             row["load_after"] = results.load()
             rows.append(row)
             rows.sort(key=lambda r: r["images"])
@@ -365,18 +389,24 @@ def report(a, rows: list[dict], sizes: list[int], command: str | None = None) ->
     if 6400 not in sizes:
         not_measured.append("6400 images: not run by default (`--big`; retrieval only)")
     e = exps["graph_time"]
+    main_sel = "; ".join(sorted({SELECTION[r.get("expand", True)] for r in measured})) or "—"
     targets = [
         results.target(
-            f"build-graph --pairs retrieval, {'→'.join(map(str, ns))} images: time exponent",
+            f"build-graph --pairs retrieval ({main_sel}), {'→'.join(map(str, ns))} images: "
+            "time exponent",
             "≤ 1.1", f"{e:.2f} (load {min(loads):.1f}–{max(loads):.1f})" if e else "—",
             None if e is None else e <= 1.1, "; ".join(not_measured),
         ),
         results.target(
-            f"retrieval graph keeps the ≥ {STRONG}-inlier edges (checked up to "
+            f"retrieval graph ({main_sel}) keeps the ≥ {STRONG}-inlier edges (checked up to "
             f"{max((r['images'] for r in checked), default=0)} images)", "≥ 95 %",
             ", ".join(f"{r['images']}: {100 * r['strong_share']:.1f} % of {r['strong_edges']}"
                       + (f" ({100 * r['strong_tested'] / r['strong_edges']:.1f} % tested)"
                          if "strong_tested" in r else "")
+                      + "".join(f"; {SELECTION[x]}: "
+                                f"{100 * v['strong_kept'] / r['strong_edges']:.1f} %"
+                                for x, v in selections(r).items()
+                                if x != r.get("expand", True))
                       + (f"; the exhaustive graph keeps {r['exhaustive_strong_kept']}"
                          if "exhaustive_strong_kept" in r else "")
                       for r in checked) or "—",
@@ -408,32 +438,52 @@ def exhaustive_target(checked: list[dict]) -> list[dict]:
             f"({r['images']} images)",
             "≥ 95 %",
             f"{100 * share:.1f} % of {r['exhaustive_strong']} "
-            f"({r['exhaustive_strong_outside_overlap']} of them join views that do not overlap)",
+            f"({r['exhaustive_strong_outside_overlap']} of them join views that do not overlap)"
+            + "".join(
+                f"; {SELECTION[x]}: {100 * r[k] / max(r['exhaustive_strong'], 1):.1f} %"
+                for x in (False, True)
+                if (k := f"exhaustive_strong_in_{ALT[x]}") in r
+            ),
             share >= 0.95,
             "exhaustive matching of the larger bases is not run (hours)",
         )
     ]
 
 
+def selections(r: dict) -> dict[bool, dict]:
+    """The row's graphs by their graph.expand: the main one and, where built, the variant
+    (rows recorded before the option existed were built with the expansion on)."""
+    main = r.get("expand", True)
+    out = {main: {k: r.get(k) for k in ("precision", "strong_kept", "strong_tested", "pairs",
+                                        "edges", "graph_s")}}  # fmt: skip
+    tag = ALT[not main]
+    if f"{tag}_precision" in r:
+        out[not main] = {"precision": r[f"{tag}_precision"],
+                         "strong_kept": r[f"{tag}_strong_kept"],
+                         "strong_tested": r.get(f"{tag}_strong_tested"),
+                         "pairs": r[f"{tag}_pairs"], "edges": r[f"{tag}_edges"],
+                         "graph_s": r[f"{tag}_s"]}  # fmt: skip
+    return out
+
+
 def precision_target(checked: list[dict]) -> dict:
     """The expansion must not cost the graph its precision: that of the pairs retrieval
-    alone picks (graph.expand off), measured on the smallest base, is the reference."""
-    ref = [r for r in checked if "seeds_only_precision" in r]
-    measured = ", ".join(
-        f"{r['images']}: {r['precision']:.3f} ({r['edges_false']} false of {r['edges']})"
-        for r in checked if "precision" in r
+    alone picks (graph.expand off), on the same base, is the reference."""
+    both = [(r, selections(r)) for r in checked if len(selections(r)) == 2]
+    measured = "; ".join(
+        f"{r['images']}: expansion {sel[True]['precision']:.3f}, retrieval alone "
+        f"{sel[False]['precision']:.3f}"
+        + (f", exhaustive {r['exhaustive_precision']:.3f}" if "exhaustive_precision" in r else "")
+        for r, sel in both
     )  # fmt: skip
-    if ref:
-        r = ref[0]
-        measured += f"; retrieval alone at {r['images']}: {r['seeds_only_precision']:.3f}"
-        if "exhaustive_precision" in r:
-            measured += f", exhaustive: {r['exhaustive_precision']:.3f}"
-    met = None if not ref else ref[0]["precision"] >= ref[0]["seeds_only_precision"]
+    met = None if not both else all(sel[True]["precision"] >= sel[False]["precision"]
+                                     for _, sel in both)  # fmt: skip
     return results.target(
-        "retrieval graph's edge precision (homography within 5 px of the truth)",
+        "the expansion's edge precision (homography within 5 px of the truth)",
         "≥ that of retrieval alone (graph.expand off)",
         measured or "—",
         met,
+        "" if both else "the expansion and retrieval alone were not both built on one base",
     )
 
 
@@ -450,6 +500,11 @@ def write_md(a, rows, exps, not_measured, loads) -> None:
         f"{m['versions']}. Command: `.venv/bin/python benchmarks/bench_scale.py "
         f"--sizes {a.sizes}{' --big' if a.big else ''} --jobs {a.jobs}`; load average (1 min) "
         f"{min(loads):.2f}–{max(loads):.2f} during the run (the machine is shared).",
+        "",
+        "Graph of each row: "
+        + ("; ".join(sorted({SELECTION[r.get("expand", True)] for r in rows})) or "—")
+        + f", top_k {scale_config(100).graph.top_k}; the other selection where it was built "
+        "is given below the table.",
         "",
         "| images | pairs tested (rounds) | edges | components | build-graph s | peak MB | "
         "index s | index peak MB | ≥ 50-inlier pairs tested | ≥ 50-inlier edges kept | "
@@ -489,13 +544,15 @@ def write_md(a, rows, exps, not_measured, loads) -> None:
         "",
     ]
     for r in rows:
-        if "seeds_only_pairs" in r:
+        sel = selections(r) if "strong_edges" in r else {}
+        if len(sel) == 2:
+            v = sel[not r.get("expand", True)]
             lines += [
-                f"Retrieval alone at {r['images']} images (graph.expand off, the selection "
-                f"before the expansion): {r['seeds_only_pairs']} pairs, "
-                f"{r['seeds_only_edges']} edges, {r['seeds_only_strong_kept']} / "
-                f"{r['strong_edges']} ≥ 50-inlier edges kept, precision "
-                f"{r['seeds_only_precision']:.3f} ({r['seeds_only_s']:.1f} s).",
+                f"{SELECTION[not r.get('expand', True)].capitalize()} at {r['images']} images, "
+                f"on the same base and features: {v['pairs']} pairs, {v['edges']} edges, "
+                f"{v['strong_tested']} / {r['strong_edges']} ≥ 50-inlier pairs tested, "
+                f"{v['strong_kept']} kept, precision {v['precision']:.3f} "
+                f"({v['graph_s']:.1f} s).",
                 "",
             ]
     ex = [r for r in rows if "exhaustive_s" in r]
