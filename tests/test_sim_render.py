@@ -22,7 +22,7 @@ from vismem.sim.camera import (
 )
 from vismem.sim.photos import available_photos, load_photo
 from vismem.sim.render import Renderer
-from vismem.sim.scene import Scene, SceneConfig, default_scene_config
+from vismem.sim.scene import Scene, SceneConfig, _smooth_noise, default_scene_config
 
 CAM = CameraConfig()
 SIZE = (CAM.width, CAM.height)
@@ -135,6 +135,52 @@ def test_scene_texture_matches_photo_placement():
     cv2.fillConvexPoly(mask, np.round(uv).astype(np.int32), 1)
     mask = cv2.erode(mask, np.ones((5, 5), np.uint8))
     assert abs(scene.texture[mask > 0].mean() - img.mean()) < 2.0
+
+
+def _texture_by_whole_passes(scene: Scene, cfg: SceneConfig) -> np.ndarray:
+    """The composition's definition: each photo warped over the whole texture and blended
+    through its antialiased mask (what Scene did before it worked in bounding boxes)."""
+    tex = np.full(scene.texture.shape, float(cfg.background_grey), np.float32)
+    h_px, w_px = tex.shape
+    if cfg.background_texture_amplitude > 0:
+        cell = max(cfg.background_texture_scale_m * cfg.texture_px_per_m, 2.0)
+        tex += cfg.background_texture_amplitude * _smooth_noise((h_px, w_px), cell, cfg.seed)
+    tex = np.clip(np.rint(tex), 0, 255).astype(np.uint8)
+    for p, poly in zip(cfg.photos, scene.photo_polygons(), strict=True):
+        img = load_photo(p.photo)
+        dst = _apply(scene.tex_from_world, poly)
+        scale = np.linalg.norm(dst[1] - dst[0]) / img.shape[1]
+        if scale < 1.0:
+            img = cv2.resize(img, (max(1, round(img.shape[1] * scale)),
+                                   max(1, round(img.shape[0] * scale))),
+                             interpolation=cv2.INTER_AREA)  # fmt: skip
+        ph, pw = img.shape
+        src = np.array([[-0.5, -0.5], [pw - 0.5, -0.5], [pw - 0.5, ph - 0.5], [-0.5, ph - 0.5]])
+        G = cv2.getPerspectiveTransform(src.astype(np.float32), dst.astype(np.float32))
+        warped = cv2.warpPerspective(img, G, (w_px, h_px), flags=cv2.INTER_LINEAR,
+                                     borderMode=cv2.BORDER_REPLICATE)  # fmt: skip
+        mask = np.zeros((h_px, w_px), np.uint8)
+        cv2.fillConvexPoly(mask, np.round(dst * 16).astype(np.int32), 255, cv2.LINE_AA, 4)
+        m = mask.astype(np.float32) / 255.0
+        tex = np.rint(tex * (1.0 - m) + warped * m).astype(np.uint8)
+    return tex
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_texture_composed_in_bounding_boxes_equals_whole_texture_passes(seed):
+    """Overlapping, rotated photos, some on the texture's border (margin 0): the plane
+    composed photo by photo in bounding boxes is the whole-texture composition, bit for bit."""
+    rng = np.random.default_rng(seed)
+    P = default_scene_config().photos[0].__class__
+    photos = tuple(
+        P(str(rng.choice(["coins", "camera", "astronaut", "rocket"])),
+          tuple(rng.uniform(-0.1, 0.1, 2)), float(rng.uniform(0.03, 0.12)),
+          float(rng.uniform(-180, 180)))
+        for _ in range(6)
+    )  # fmt: skip
+    cfg = SceneConfig(photos=photos, margin_m=0.0 if seed == 0 else 0.01, seed=seed)
+    scene = Scene.from_config(cfg)
+    assert np.array_equal(scene.texture, _texture_by_whole_passes(scene, cfg))
 
 
 # -- camera geometry ----------------------------------------------------------------

@@ -187,17 +187,27 @@ class Scene:
                     src.astype(np.float32), dst.astype(np.float32)
                 )
                 img = small
+            # warp and blend only the photo's bounding box (plus the antialiased edge): a
+            # whole-texture pass per photo made composing a large base's plane quadratic
+            x0, y0 = (max(0, int(np.floor(v)) - 2) for v in dst.min(axis=0))
+            x1 = min(w_px, int(np.ceil(dst[:, 0].max())) + 3)
+            y1 = min(h_px, int(np.ceil(dst[:, 1].max())) + 3)
+            if x1 <= x0 or y1 <= y0:
+                continue
+            roi_G_tex = np.array([[1.0, 0.0, -x0], [0.0, 1.0, -y0], [0.0, 0.0, 1.0]])
             warped = cv2.warpPerspective(
                 img,
-                tex_G_photo,
-                (w_px, h_px),
+                roi_G_tex @ tex_G_photo,
+                (x1 - x0, y1 - y0),
                 flags=cv2.INTER_LINEAR,
                 borderMode=cv2.BORDER_REPLICATE,
             )
-            mask = np.zeros((h_px, w_px), np.uint8)
-            cv2.fillConvexPoly(mask, np.round(dst * 16).astype(np.int32), 255, cv2.LINE_AA, 4)
+            mask = np.zeros((y1 - y0, x1 - x0), np.uint8)
+            corners = np.round(dst * 16).astype(np.int32) - np.array([x0 * 16, y0 * 16], np.int32)
+            cv2.fillConvexPoly(mask, corners, 255, cv2.LINE_AA, 4)
             m = mask.astype(np.float32) / 255.0
-            tex = np.rint(tex * (1.0 - m) + warped * m).astype(np.uint8)
+            roi = tex[y0:y1, x0:x1]
+            tex[y0:y1, x0:x1] = np.rint(roi * (1.0 - m) + warped * m).astype(np.uint8)
         tex.setflags(write=False)
         return cls(
             tex, tex_from_world, cfg.background_grey, polygons, [p.photo for p in cfg.photos]
