@@ -18,7 +18,7 @@ venv: $(STAMP)
 
 test: $(STAMP)
 	$(BIN)/ruff check vismem tests benchmarks
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q --durations=15
 
 test-fast: $(STAMP)
 	$(BIN)/python -m pytest -q -m "not slow"
