@@ -17,12 +17,14 @@ chunk, and ``ivf_sq8`` is trained on a sample and fed the chunks
 top image is the exact search's top image.
 
 IVF-PQ is FAISS's ``IndexIVFPQ`` (16 sub-quantisers of 8 bits: 16 bytes a descriptor) with the
-same vote, measured at 10⁵ and 10⁶ only, to show what product quantisation does to the
-voted image. At 10⁷ only exact (chunked) and ``ivf_sq8`` are measured: IVF-flat and HNSW
-would need ≥ 5 GB resident (HNSW also hours of build on 2 cores). ``ivf_sq8``'s resident
-memory is measured, not computed: the built index is written to a file and freed, and the
-growth of the process's resident set when it is read back (as ``vismem index`` loads it) is
-reported, with the peak growth while building.
+same vote, trained on a sample and fed chunk by chunk like ``ivf_sq8``. At 10⁷ exact
+(chunked), ``ivf_sq8`` and IVF-PQ are measured: IVF-flat and HNSW keep the float descriptors,
+4.8 GiB at 10⁷, over the 2 GB target (HNSW also hours of build on 2 cores), and are listed as
+not measured with that reason. ``--kinds`` runs some kinds only; with ``--keep-rows`` the rows
+of the other kinds already recorded for the same sizes are kept (each row says its run).
+``ivf_sq8``'s resident memory is measured, not computed: the built index is written to a
+file and freed, and the growth of the process's resident set when it is read back (as
+``vismem index`` loads it) is reported, with the peak growth while building.
 
 Indexes are built on every core and queried on ``--threads`` (1 by default, as the
 build-graph workers run).
@@ -188,20 +190,29 @@ def top_image(I: np.ndarray, ids: np.ndarray, n_images: int) -> int:
     return int(np.argmax(np.bincount(img, minlength=n_images)))
 
 
-def ivfpq(X, d: int, n: int, nprobe: int, seed: int = 1234):
+def ivfpq(base: Base, d: int, nprobe: int, seed: int = 1234):
+    """FAISS IVF-PQ (16 × 8 bits) trained on a sample of the base and fed its chunks: the
+    float descriptors are never all in memory."""
     import faiss
 
+    n = base.n
     nlist = int(min(65536, max(64, round(np.sqrt(16 * n) / 4) * 4)))
     nlist = min(nlist, 4096) if n > 2_000_000 else nlist
     q = faiss.IndexFlatL2(d)
     index = faiss.IndexIVFPQ(q, d, nlist, 16, 8)
     rng = np.random.default_rng(seed)
     sample = np.sort(rng.choice(n, min(n, max(64 * nlist, 100_000)), replace=False))
+    picked, at = [], 0
+    for Xc in base.chunks():
+        sel = sample[(sample >= at) & (sample < at + len(Xc))] - at
+        picked.append(np.asarray(Xc[sel], np.float32))
+        at += len(Xc)
     index.cp.seed = seed
     index.cp.niter = 10
-    index.train(np.ascontiguousarray(X[sample], np.float32))
-    for s in range(0, n, 500_000):
-        index.add(np.ascontiguousarray(X[s : s + 500_000], np.float32))
+    index.train(np.ascontiguousarray(np.concatenate(picked)))
+    del picked
+    for Xc in base.chunks():
+        index.add(np.ascontiguousarray(Xc, np.float32))
     index.nprobe = nprobe
     return index
 
@@ -247,8 +258,15 @@ def bench_size(base: Base, queries, args, tmp: Path) -> list[dict]:
              "note": ("chunked over generated copies, every core" if big else "every core") +
              f"; time of all {len(queries)} queries / {len(queries)}"}]  # fmt: skip
     print(n, "exact", f"{rows[-1]['query_ms']:.1f} ms", flush=True)
-    kinds = ["ivf_sq8"] if big else ["ivf", "hnsw", "ivf_sq8", "ivfpq"]
+    kinds = ["ivf_sq8", "ivfpq"] if big else ["ivf", "hnsw", "ivf_sq8", "ivfpq"]
+    if big:
+        for kind in ("ivf", "hnsw"):
+            gib = n * d * 4 / 2**30
+            rows.append({"size": n, "index": kind, "note": "not measured: it keeps the float "
+                         f"descriptors, {gib:.1f} GiB, over the 2 GB target"})  # fmt: skip
     for kind in kinds:
+        if args.kinds and kind not in args.kinds.split(","):
+            continue
         if kind == "hnsw" and n > args.hnsw_max:
             rows.append({"size": n, "index": kind, "note": f"not measured: above --hnsw-max "
                          f"{args.hnsw_max:.0e}"})  # fmt: skip
@@ -259,7 +277,7 @@ def bench_size(base: Base, queries, args, tmp: Path) -> list[dict]:
         t = time.perf_counter()
         with PeakRSS() as peak:
             if kind == "ivfpq":
-                index = ivfpq(base.X, d, n, args.pq_nprobe)
+                index = ivfpq(base, d, args.pq_nprobe)
                 search = index.search
             else:
                 cfg = IndexConfig(kind=kind, threads=0)
@@ -345,7 +363,10 @@ def report(a, sizes, rows, notes, load0) -> None:
         sub = [r for r in rows if r["size"] == n and "query_ms" in r and r["index"] != "exact"]
         ok = [r for r in sub if r["recall1_image"] >= 0.95 and (goal is None or
               r["query_ms"] <= goal) and (n < 10_000_000 or r["resident_mb"] <= 2048)]  # fmt: skip
-        best = min(ok or sub, key=lambda r: r["query_ms"], default=None)
+        # met: the fastest row that meets it; missed: the row nearest to it (best recall,
+        # then fastest), not a fast index that loses the voted image
+        nearest = min(sub, key=lambda r: (-r["recall1_image"], r["query_ms"]), default=None)
+        best = min(ok, key=lambda r: r["query_ms"]) if ok else nearest
         measured = "—" if best is None else (
             f"{best['index']}: {best['query_ms']:.1f} ms, recall@1 {best['recall1_image']:.2f}, "
             f"{best['resident_mb']:.0f} MB")  # fmt: skip
@@ -359,6 +380,7 @@ def report(a, sizes, rows, notes, load0) -> None:
     if not a.no_record:
         big_only = min(sizes) >= 10_000_000
         results.record("retrieval_1e7" if big_only else "retrieval", data, targets)
+
     m = results.machine()
     lines = [
         "# Retrieval at 10⁵–10⁷ descriptors", "",
@@ -387,9 +409,24 @@ def report(a, sizes, rows, notes, load0) -> None:
         pk = "—" if pk is None else f"{pk:.0f}"
         lines.append(f"| {r['size']:.0e} | {r['index']} | {r['build_s']:.1f} | "
                      f"{r['query_ms']:.1f} | {r['recall1_image']:.2f} | "
-                     f"{r['recall1_descriptor']:.3f} | {res} | {pk} | {r['note']} |")  # fmt: skip
+                     f"{r['recall1_descriptor']:.3f} | {res} | {pk} | {r['note']}"
+                     + (f" (run of {r['run']})" if "run" in r else "") + " |")  # fmt: skip
     a.out.write_text("\n".join(lines) + "\n")
     print(f"wrote {a.out}")
+
+
+def kept_rows(a, sizes: list[int]) -> list[dict]:
+    """With ``--keep-rows``: the recorded rows, of these sizes, of the kinds this run does
+    not measure (each marked with its run's date)."""
+    if not (a.keep_rows and a.kinds and results.RESULTS.exists()):
+        return []
+    import json
+
+    section = "retrieval_1e7" if min(sizes) >= 10_000_000 else "retrieval"
+    old = json.loads(results.RESULTS.read_text()).get(section, {})
+    run = a.kinds.split(",") + ["exact"]
+    return [{**r, "run": r.get("run", old.get("date", "?"))} for r in old.get("rows", [])
+            if r["size"] in sizes and r["index"].split()[0] not in run]  # fmt: skip
 
 
 def main() -> int:
@@ -401,6 +438,14 @@ def main() -> int:
     ap.add_argument("--queries", type=int, default=10,
                     help="held-out query images (recall: all; latency: the first 5)")  # fmt: skip
     ap.add_argument("--pq-nprobe", type=int, default=32)
+    ap.add_argument(
+        "--kinds",
+        default="",
+        help="comma-separated kinds to measure (ivf, hnsw, ivf_sq8, ivfpq; exact "
+        "always runs, as the recall's reference); default: all of the size's",
+    )
+    ap.add_argument("--keep-rows", action="store_true",
+                    help="with --kinds: keep the recorded rows of the other kinds")  # fmt: skip
     ap.add_argument("--hnsw-max", type=float, default=1.1e6)
     ap.add_argument("--threads", type=int, default=1,
                     help="FAISS threads of the timed queries (0: every core; on a shared "
@@ -420,6 +465,7 @@ def main() -> int:
         a.out = OUT_MD_BIG if min(sizes) >= 10_000_000 else OUT_MD
     rows, notes = [], []
     load0 = results.load()
+    kept = kept_rows(a, sizes)
     with tempfile.TemporaryDirectory(prefix="vismem-retrieval-") as d:
         tmp = Path(d)
         per_image, queries = real_descriptors(a, tmp)
@@ -438,8 +484,8 @@ def main() -> int:
                              f" copies, σ {a.copy_sigma} per component")  # fmt: skip
             rows += bench_size(base, queries, a, tmp)
             del base
-            report(a, sizes, rows, notes, load0)
-    report(a, sizes, rows, notes, load0)
+            report(a, sizes, rows + kept, notes, load0)
+    report(a, sizes, rows + kept, notes, load0)
     return 0
 
 
