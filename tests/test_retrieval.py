@@ -177,3 +177,16 @@ def test_compressed_kind_refuses_binary_descriptors(rng):
     descs = [rng.integers(0, 256, size=(600, 32), dtype=np.uint8) for _ in range(3)]
     with pytest.raises(BadInput, match="ivf_sq8 quantises float descriptors"):
         VoteIndex.build(descs, list("abc"), IndexConfig(kind="ivf_sq8"))
+
+
+def test_exact_index_copies_nothing_into_faiss_until_searched(rng):
+    """The index stage writes an exact index's descriptors alone: the FAISS flat copy (and
+    its growing buffer, up to twice more) is made on the first search, not on building."""
+    descs = _base(rng, n_images=4, per_image=400)
+    vi = VoteIndex.build(descs, [f"im{i}" for i in range(4)], IndexConfig(kind="exact"))
+    assert vi.exact and vi._index is None
+    arrays = vi.to_arrays()
+    assert set(arrays) == {"descriptors", "image_ids"} and vi._index is None
+    Q = descs[2][:50] + 0.01
+    again = VoteIndex.from_arrays(arrays, vi.names, vi.cfg)
+    assert np.array_equal(again.votes(Q, 3), _brute_votes(descs, Q, 3))

@@ -222,7 +222,7 @@ class VoteIndex:
         d = X.shape[1]
         if self.is_binary:
             bits = d * 8
-            if cfg.kind == "exact" or len(self) < EXACT_BELOW:
+            if self.exact:
                 index = faiss.IndexBinaryFlat(bits)
             elif cfg.kind == "ivf":
                 index = faiss.IndexBinaryIVF(faiss.IndexBinaryFlat(bits), bits, self._nlist())
@@ -234,7 +234,7 @@ class VoteIndex:
                 index.hnsw.efSearch = cfg.hnsw_ef_search
             self._add(index, X)
             return index
-        if cfg.kind == "exact" or len(self) < EXACT_BELOW:
+        if self.exact:
             index = faiss.IndexFlatL2(d)
         elif cfg.kind == "ivf":
             index = faiss.IndexIVFFlat(faiss.IndexFlatL2(d), d, self._nlist())
@@ -272,6 +272,8 @@ class VoteIndex:
             )
         if Q.shape[0] == 0 or len(self) == 0:
             return np.zeros((Q.shape[0], k), np.float32), np.full((Q.shape[0], k), -1, np.int64)
+        if self._index is None:
+            self._index = self._make_index()
         set_threads(self.cfg.threads)
         D, I = self._index.search(Q, k)
         return D, I
@@ -350,5 +352,14 @@ class VoteIndex:
             raise BadInput("the index's image ids do not match its descriptors.")
         if out.compressed:
             return cls.build_streaming(lambda: [X], ids, names, cfg, X.shape[1])
-        out._index = out._make_index()
+        if not out.exact:
+            out._index = out._make_index()
+        # an exact index's flat structure is made on the first search: the index stage
+        # writes the descriptors alone, and copying them into FAISS (whose growing buffer
+        # holds them up to twice more) tripled its peak memory for nothing
         return out
+
+    @property
+    def exact(self) -> bool:
+        """Whether queries search every descriptor (kind exact, or too few to approximate)."""
+        return self.cfg.kind == "exact" or len(self) < EXACT_BELOW
