@@ -244,7 +244,7 @@ def main() -> int:
         section = json.loads(results.RESULTS.read_text())["scaling"]
         rows = section["rows"]
         sizes = {int(x) for x in a.sizes.split(",") if x} | {r["images"] for r in rows}
-        report(a, rows, sorted(sizes), command=section["command"])
+        report(a, rows, sorted(sizes), command=section["command"], date=section["date"])
         return 0
     import logging
 
@@ -368,7 +368,9 @@ def main() -> int:
     return 0
 
 
-def report(a, rows: list[dict], sizes: list[int], command: str | None = None) -> None:
+def report(
+    a, rows: list[dict], sizes: list[int], command: str | None = None, date: str | None = None
+) -> None:
     done = {r["images"] for r in rows}
     measured = [r for r in rows if "graph_s" in r]
     ns = [r["images"] for r in measured]
@@ -393,9 +395,11 @@ def report(a, rows: list[dict], sizes: list[int], command: str | None = None) ->
     targets = [
         results.target(
             f"build-graph --pairs retrieval ({main_sel}), {'→'.join(map(str, ns))} images: "
-            "time exponent",
-            "≤ 1.1", f"{e:.2f} (load {min(loads):.1f}–{max(loads):.1f})" if e else "—",
-            None if e is None else e <= 1.1, "; ".join(not_measured),
+            "time exponent, while keeping ≥ 95 % of the ≥ 50-inlier edges",
+            "≤ 1.1", (f"{e:.2f} (load {min(loads):.1f}–{max(loads):.1f})" if e else "—")
+            + ("" if worst is None else f"; edges kept: at worst {100 * worst:.1f} %"),
+            None if e is None else e <= 1.1 and worst is not None and worst >= 0.95,
+            "; ".join(not_measured),
         ),
         results.target(
             f"retrieval graph ({main_sel}) keeps the ≥ {STRONG}-inlier edges (checked up to "
@@ -419,7 +423,7 @@ def report(a, rows: list[dict], sizes: list[int], command: str | None = None) ->
     ]  # fmt: skip
     data = {"jobs": a.jobs, "rows": rows, "exponents": exps, "not_measured": not_measured}
     if not a.no_record:
-        results.record("scaling", data, targets, command=command)
+        results.record("scaling", data, targets, command=command, date=date)
     write_md(a, rows, exps, not_measured, loads)
 
 

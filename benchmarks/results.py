@@ -65,11 +65,18 @@ def target(figure: str, goal: str, measured: str, met: bool | None, note: str = 
     return {"figure": figure, "target": goal, "measured": measured, "met": met, "note": note}
 
 
-def record(section: str, data: dict, targets: list[dict], command: str | None = None) -> None:
-    """Write ``section`` of results.json (replacing the previous one) and the summary."""
+def record(
+    section: str,
+    data: dict,
+    targets: list[dict],
+    command: str | None = None,
+    date: str | None = None,
+) -> None:
+    """Write ``section`` of results.json (replacing the previous one) and the summary.
+    ``date``: the run's, when a report is rewritten from recorded rows (default: now)."""
     all_ = json.loads(RESULTS.read_text()) if RESULTS.exists() else {}
     all_[section] = {
-        "date": datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M UTC"),
+        "date": date or datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M UTC"),
         "command": command or " ".join([".venv/bin/python", *sys.argv]),
         "machine": machine(),
         "targets": targets,

@@ -5,11 +5,11 @@ summarised in docs/BENCHMARKS.md.
 ``make bench`` (no flag) is the bounded run, under an hour on 2 quiet cores: the quick
 graph/index figures, the COLMAP comparison, scaling at 100 and 400 images (17 min on 20 Dec:
 the 100-image base also builds the expansion's graph and the exhaustive one, ~5 min each),
-retrieval at 10⁵ and 10⁶ descriptors, a Dask worker lost mid-run (20 s). ``make bench ARGS=--full`` adds the
-1600-image scaling run with its edge check, retrieval at 10⁷, the full graph/index run and
-the servo batch (about 1.5–2 hours more); ``--big`` also the 6400-image base (retrieval
-only). The figures are machine- and load-dependent: run on a quiet machine, and compare as
-ratios within one run.
+retrieval at 10⁵ and 10⁶ descriptors, a Dask worker lost mid-run (20 s). ``make bench
+ARGS=--full`` adds the 1600-image scaling run with its edge check, retrieval at 10⁷, the
+full graph/index run and the servo batch (about 1.5–2 hours more); ``--big`` also the
+6400-image base (retrieval only). The figures are machine- and load-dependent: run on a
+quiet machine, and compare as ratios within one run.
 """
 
 from __future__ import annotations
