@@ -370,10 +370,12 @@ def report(a, sizes, rows, notes, load0) -> None:
         measured = "—" if best is None else (
             f"{best['index']}: {best['query_ms']:.1f} ms, recall@1 {best['recall1_image']:.2f}, "
             f"{best['resident_mb']:.0f} MB")  # fmt: skip
+        load = (f"run of {best['run']}" if best is not None and "run" in best
+                else f"load {load0[0]:.1f}–{load1[0]:.1f}")  # fmt: skip
         targets.append(results.target(
             f"vote of a 1000-descriptor query against {n:.0e} descriptors",
             f"≤ {goal} ms, recall@1 ≥ 0.95" + (", ≤ 2 GB" if n >= 10_000_000 else ""),
-            measured + f" (load {load0[0]:.1f}–{load1[0]:.1f})", bool(ok) if sub else None,
+            measured + f" ({load})", bool(ok) if sub else None,
             "" if sub else "not reached in this run (stopped, or still running)",
         ))  # fmt: skip
     data = {"rows": rows, "notes": notes, "load": [load0, load1]}
@@ -385,8 +387,8 @@ def report(a, sizes, rows, notes, load0) -> None:
     lines = [
         "# Retrieval at 10⁵–10⁷ descriptors", "",
         f"Machine: {m['cpu']}, {m['cores']} cores; versions {m['versions']}. Command: "
-        f"`.venv/bin/python benchmarks/bench_retrieval.py --sizes {a.sizes} --threads "
-        f"{a.threads}`; load average "
+        f"`.venv/bin/python benchmarks/bench_retrieval.py {' '.join(sys.argv[1:])}` (threads "
+        f"{a.threads}); load average "
         f"{load0[0]:.2f} at the start, {load1[0]:.2f} at the end. " + "; ".join(notes) + ".",
         "",
         "Query = the 1000 strongest descriptors of a held-out image, k = 5 votes each, FAISS "
