@@ -118,8 +118,56 @@ def run_measured(cmd: list[str], timeout: float) -> tuple[float, int, str]:
     return time.perf_counter() - t, peak[0], out
 
 
-def scale_config(n: int):
-    """The tiled scene and base grid of ``n`` (a square number of) images."""
+def procedural_picture(seed: tuple[int, ...], size: int = 400) -> np.ndarray:
+    """A grey picture of random shapes (ellipses, polygons, strokes) on a smooth background,
+    different for every seed: content that no other tile repeats."""
+    import cv2
+
+    rng = np.random.default_rng([13, *seed])
+    g = rng.uniform(0, 1, (6, 6)).astype(np.float32)
+    img = 90 + 70 * cv2.resize(g, (size, size), interpolation=cv2.INTER_CUBIC)
+    for _ in range(160):
+        grey = float(rng.uniform(0, 255))
+        kind = int(rng.integers(3))
+        cx, cy = rng.uniform(0, size, 2)
+        r = rng.uniform(3, 35)
+        if kind == 0:
+            axes = (int(r), int(r * rng.uniform(0.3, 1)))
+            angle = float(rng.uniform(0, 180))
+            cv2.ellipse(img, (int(cx), int(cy)), axes, angle, 0, 360, grey, -1, cv2.LINE_AA)
+        elif kind == 1:
+            k = int(rng.integers(3, 6))
+            pts = (np.array([cx, cy]) + rng.uniform(-r, r, (k, 2))).astype(np.int32)
+            cv2.fillPoly(img, [pts], grey, cv2.LINE_AA)
+        else:
+            end = (np.array([cx, cy]) + rng.uniform(-2 * r, 2 * r, 2)).astype(int)
+            width = int(rng.integers(1, 5))
+            cv2.line(img, (int(cx), int(cy)), tuple(end.tolist()), grey, width, cv2.LINE_AA)
+    return np.clip(cv2.GaussianBlur(img, (0, 0), 0.8), 0, 255).astype(np.uint8)
+
+
+def distinct_scene(n_side: int, folder: Path):
+    """tiled_scene's grid (same pitch, width and density), each tile a different procedural
+    picture (written to ``folder``): the scaling base without repeated content."""
+    import cv2
+
+    from vismem.sim.scene import PhotoPlacement, SceneConfig
+
+    folder.mkdir(parents=True, exist_ok=True)
+    photos = []
+    for r in range(n_side):
+        for c in range(n_side):
+            path = folder / f"tile_{r:03d}_{c:03d}.png"
+            if not path.exists():
+                cv2.imwrite(str(path), procedural_picture((r, c)))
+            photos.append(PhotoPlacement(str(path), (0.15 * c, 0.15 * r), 0.14, 0.0))
+    return SceneConfig(photos=tuple(photos), margin_m=0.05)
+
+
+def scale_config(n: int, scene: str = "tiled", folder: Path | None = None):
+    """The scene (``tiled``: bench_graph_index's eight photos cycled; ``distinct``: a
+    different picture per tile, written to ``folder``) and base grid of ``n`` (a square
+    number of) images."""
     from bench_graph_index import tiled_scene
 
     from vismem.config import load_config
@@ -127,7 +175,9 @@ def scale_config(n: int):
     side = int(round(np.sqrt(n)))
     extent = 0.06 * (side - 1)
     cfg = load_config(PAPER)
-    cfg = cfg.replace("scene", tiled_scene(int(np.ceil((extent + 0.35) / 0.15)) + 1))
+    n_side = int(np.ceil((extent + 0.35) / 0.15)) + 1
+    sc = tiled_scene(n_side) if scene == "tiled" else distinct_scene(n_side, folder)
+    cfg = cfg.replace("scene", sc)
     return cfg.replace(
         "base",
         replace(cfg.base, x_range_m=(0.0, extent), y_range_m=(0.0, extent), spacing_m=0.06,
@@ -230,7 +280,14 @@ def main() -> int:
                     help="also build the other selection (expand on/off) up to this "
                     "size")  # fmt: skip
     ap.add_argument("--timeout", type=float, default=3600, help="per command, seconds")
-    ap.add_argument("--out", type=Path, default=OUT_MD)
+    ap.add_argument(
+        "--scene",
+        choices=["tiled", "distinct"],
+        default="tiled",
+        help="tiled: eight photos cycled (repeated content; section `scaling`); "
+        "distinct: a different procedural picture per tile (`scaling_distinct`)",
+    )
+    ap.add_argument("--out", type=Path, default=None)  # fmt: skip
     ap.add_argument("--no-record", action="store_true")
     ap.add_argument("--append", action="store_true",
                     help="keep the rows of other sizes already in results.json (a run split in "
@@ -240,8 +297,11 @@ def main() -> int:
                     "from the rows in results.json (--sizes: the sizes the run meant to "
                     "measure)")  # fmt: skip
     a, _ = ap.parse_known_args()
+    a.section = "scaling" if a.scene == "tiled" else f"scaling_{a.scene}"
+    if a.out is None:
+        a.out = OUT_MD if a.scene == "tiled" else OUT_MD.with_name(f"BENCHMARKS-scale-{a.scene}.md")
     if a.report_only:
-        section = json.loads(results.RESULTS.read_text())["scaling"]
+        section = json.loads(results.RESULTS.read_text())[a.section]
         rows = section["rows"]
         sizes = {int(x) for x in a.sizes.split(",") if x} | {r["images"] for r in rows}
         report(a, rows, sorted(sizes), command=section["command"], date=section["date"])
@@ -258,7 +318,7 @@ def main() -> int:
         sizes.append(6400)
     rows = []
     if a.append and results.RESULTS.exists():
-        previous = json.loads(results.RESULTS.read_text()).get("scaling", {}).get("rows", [])
+        previous = json.loads(results.RESULTS.read_text()).get(a.section, {}).get("rows", [])
         rows = [r for r in previous if r["images"] not in sizes]
         sizes = sorted({r["images"] for r in rows} | set(sizes))
     with tempfile.TemporaryDirectory(prefix="vismem-scale-") as d:
@@ -267,7 +327,7 @@ def main() -> int:
             if any(r["images"] == n for r in rows):
                 continue
             row = {"images": n, "expand": a.expand, "load_before": results.load()}
-            cfg = scale_config(n)
+            cfg = scale_config(n, a.scene, tmp / "pictures")
             ws = tmp / f"base{n}"
             t = time.perf_counter()
             capture_base.run_simulated(cfg, ws)
@@ -423,8 +483,8 @@ def report(
     ]  # fmt: skip
     data = {"jobs": a.jobs, "rows": rows, "exponents": exps, "not_measured": not_measured}
     if not a.no_record:
-        results.record("scaling", data, targets, command=command, date=date)
-    write_md(a, rows, exps, not_measured, loads)
+        results.record(a.section, data, targets, command=command, date=date)
+    write_md(a, rows, exps, not_measured, loads, command)
 
 
 def exhaustive_target(checked: list[dict]) -> list[dict]:
@@ -495,19 +555,22 @@ def _f(x, fmt="{:.1f}") -> str:
     return "—" if x is None else fmt.format(x)
 
 
-def write_md(a, rows, exps, not_measured, loads) -> None:
+def write_md(a, rows, exps, not_measured, loads, command: str | None = None) -> None:
+    from vismem.config import load_config
+
     m = results.machine()
     lines = [
-        "# Scaling of build-graph and index",
+        "# Scaling of build-graph and index"
+        + (" (scene: a different picture per tile)" if a.scene == "distinct" else ""),
         "",
         f"Machine: {m['cpu']}, {m['cores']} cores, {m['memory_gib']} GiB; versions "
-        f"{m['versions']}. Command: `.venv/bin/python benchmarks/bench_scale.py "
-        f"--sizes {a.sizes}{' --big' if a.big else ''} --jobs {a.jobs}`; load average (1 min) "
+        f"{m['versions']}. Command: `{command or ' '.join(['.venv/bin/python', *sys.argv])}`"
+        "; load average (1 min) "
         f"{min(loads):.2f}–{max(loads):.2f} during the run (the machine is shared).",
         "",
         "Graph of each row: "
         + ("; ".join(sorted({SELECTION[r.get("expand", True)] for r in rows})) or "—")
-        + f", top_k {scale_config(100).graph.top_k}; the other selection where it was built "
+        + f", top_k {load_config(PAPER).graph.top_k}; the other selection where it was built "
         "is given below the table.",
         "",
         "| images | pairs tested (rounds) | edges | components | build-graph s | peak MB | "
