@@ -58,7 +58,8 @@ def _normalised(G: np.ndarray) -> np.ndarray:
 
 class Expansion:
     """The state of the expansion over rounds: the verified edges usable for prediction,
-    the pairs already tested and how many each image takes part in."""
+    the pairs already tested, how many each image takes part in, and the support of the
+    pairs predicted but not yet tested."""
 
     def __init__(
         self,
@@ -67,6 +68,7 @@ class Expansion:
         min_inliers: int,
         min_overlap: float,
         max_pairs_per_image: int,
+        pairs_per_round: int,
         grid: int = 8,
     ):
         self.sizes = np.asarray(sizes, np.float64).reshape(-1, 2)
@@ -74,14 +76,18 @@ class Expansion:
         self.min_inliers = min_inliers
         self.min_overlap = min_overlap
         self.max_pairs = max_pairs_per_image
+        self.per_round = pairs_per_round
         self.grid = grid
         #: adj[a][b] = a_G_b, points of b into a, for every usable edge (both directions)
         self.adj: list[dict[int, np.ndarray]] = [{} for _ in range(n)]
         self.tested: set[tuple[int, int]] = set()
-        #: pairs dropped by the per-image bound (never proposed again)
+        #: pairs dropped because one of their images reached the per-image bound
         self.closed: set[tuple[int, int]] = set()
         self.count = np.zeros(n, np.int64)
-        self._touched: set[int] = set()
+        #: untested predicted pairs (i < k): [images j predicting them, largest overlap]
+        self.support: dict[tuple[int, int], list] = {}
+        #: the usable edges of each image verified since the last prediction
+        self._new: dict[int, list[int]] = {}
 
     def add(self, results) -> None:
         """Record verified pairs: build-graph's records (i, j, i_G_j, inliers, tentative,
@@ -91,6 +97,7 @@ class Expansion:
             if (i, j) in self.tested:
                 continue
             self.tested.add((i, j))
+            self.support.pop((i, j), None)
             self.count[[i, j]] += 1
             if not r[5] or len(r[3]) < self.min_inliers:
                 continue
@@ -99,18 +106,23 @@ class Expansion:
                 continue
             self.adj[i][j] = _normalised(G)
             self.adj[j][i] = _normalised(np.linalg.inv(G))
-            self._touched.update((i, j))
+            self._new.setdefault(i, []).append(j)
+            self._new.setdefault(j, []).append(i)
 
-    def _predicted(self) -> dict[tuple[int, int], tuple[int, float]]:
-        """Untested pairs (i < k) two usable edges away through an image that gained an
-        edge since the last round: (images j predicting them, largest predicted overlap)."""
-        best: dict[tuple[int, int], tuple[int, float]] = {}
-        for j in sorted(self._touched):
-            L = sorted(self.adj[j])
-            if len(L) < 2:
-                continue
-            a, b = np.triu_indices(len(L), 1)  # i = L[a] < k = L[b]
-            Li, Lk = np.array(L)[a], np.array(L)[b]
+    def _predict(self) -> None:
+        """Add to the support of the untested pairs (i < k) the images j through which
+        they became two usable edges away since the last call. A path i – j – k is new
+        when one of its two edges is: the new edges of j with each other and with j's
+        older ones, each path once, so the support counts distinct images j."""
+        for j in sorted(self._new):
+            new = set(self._new[j])
+            N = sorted(new)
+            O = sorted(k for k in self.adj[j] if k not in new)
+            a, b = np.triu_indices(len(N), 1)
+            pa, pb = np.meshgrid(np.arange(len(N)), np.arange(len(O)), indexing="ij")
+            x = np.concatenate([np.array(N, np.int64)[a], np.array(N, np.int64)[pa.ravel()]])
+            y = np.concatenate([np.array(N, np.int64)[b], np.array(O, np.int64)[pb.ravel()]])
+            Li, Lk = np.minimum(x, y), np.maximum(x, y)
             keep = np.array(
                 [(i, k) not in self.tested and (i, k) not in self.closed
                  for i, k in zip(Li.tolist(), Lk.tolist(), strict=True)],
@@ -124,24 +136,30 @@ class Expansion:
             ov = frame_overlap(i_G_j @ j_G_k, self.sizes[Lk], self.sizes[Li], self.grid)
             for i, k, o in zip(Li.tolist(), Lk.tolist(), ov.tolist(), strict=True):
                 if o >= self.min_overlap:
-                    n, o0 = best.get((i, k), (0, 0.0))
-                    best[(i, k)] = (n + 1, max(o, o0))
-        self._touched = set()
-        return best
+                    s = self.support.setdefault((i, k), [0, 0.0])
+                    s[0] += 1
+                    s[1] = max(s[1], o)
+        self._new = {}
 
     def next_pairs(self) -> np.ndarray:
-        """(P, 2) the next round's pairs, sorted: the predicted ones, each taken while both
-        its images are under the per-image bound; first those predicted through the most
-        images, then the largest predicted overlaps (a true neighbour shares many
-        neighbours with the image; a copy of its place elsewhere, seen through a false edge
-        from repeated content, few of them until its own neighbourhood is matched)."""
-        ranked = sorted(self._predicted().items(), key=lambda kv: (-kv[1][0], -kv[1][1], kv[0]))
+        """(P, 2) the next round's pairs, sorted: the predicted pairs by support (then
+        predicted overlap, then the pair), each taken while both its images have taken
+        fewer than ``pairs_per_round`` pairs this round; the others wait, except those
+        whose image reached ``max_pairs_per_image``, which are closed (a true neighbour
+        shares many neighbours with the image and rises to the top; a copy of its place
+        elsewhere, seen through a false edge from repeated content, has few of them until
+        its own neighbourhood is matched)."""
+        self._predict()
+        ranked = sorted(self.support.items(), key=lambda kv: (-kv[1][0], -kv[1][1], kv[0]))
         count = self.count.copy()
+        taken = np.zeros_like(count)
         out = []
         for (i, k), _ in ranked:
-            if count[i] < self.max_pairs and count[k] < self.max_pairs:
+            if count[i] >= self.max_pairs or count[k] >= self.max_pairs:
+                self.closed.add((i, k))
+                del self.support[(i, k)]
+            elif taken[i] < self.per_round and taken[k] < self.per_round:
                 out.append((i, k))
                 count[[i, k]] += 1
-            else:
-                self.closed.add((i, k))
+                taken[[i, k]] += 1
         return np.array(sorted(out), np.int64).reshape(-1, 2)

@@ -99,6 +99,11 @@ class GraphConfig:
         100, doc="retrieval expansion: pairs any one image takes part in, at most (retrieved "
         "ones included): the bound that keeps the cost linear in the number of images", min=1,
     )  # fmt: skip
+    expand_pairs_per_round: int = option(
+        5, doc="retrieval expansion: new pairs any one image takes per round, at most: those "
+        "predicted through the most verified common neighbours; the others wait for a later "
+        "round", min=1,
+    )  # fmt: skip
     expand_rounds: int = option(
         10, doc="retrieval expansion: rounds at most (it stops earlier when nothing new is "
         "predicted)", min=1,
@@ -652,6 +657,7 @@ def _expansion(mode: str, base, names: list[str], g: GraphConfig):
         min_inliers=g.expand_min_inliers,
         min_overlap=g.expand_min_overlap,
         max_pairs_per_image=g.expand_max_pairs_per_image,
+        pairs_per_round=g.expand_pairs_per_round,
     )
 
 
