@@ -246,20 +246,34 @@ def test_sequential_and_retrieval_pair_modes(tmp_path, small_base, paper_ws):
     assert best > 80 and hit >= 0.9 * best, (hit, best)
 
 
-def test_retrieval_expansion_finds_the_exhaustive_graphs_strong_edges(tmp_path, paper_ws):
+def _expansion_config():
+    cfg = load_config(PAPER)
+    return cfg.replace("graph", replace(cfg.graph, pairs="retrieval", top_k=4, expand=True))
+
+
+def _with_paper_features(tmp_path: Path, paper_ws: Path, name: str) -> Path:
+    ws = tmp_path / name
+    ws.mkdir()
+    for f in ("base.h5", "features.h5"):
+        shutil.copy(paper_ws / f, ws / f)
+    return ws
+
+
+@pytest.fixture(scope="module")
+def expanded_ws(tmp_path_factory, paper_ws):
+    ws = _with_paper_features(tmp_path_factory.mktemp("expand"), paper_ws, "ws")
+    build_graph.run(_expansion_config(), ws)
+    return ws
+
+
+def test_retrieval_expansion_finds_the_exhaustive_graphs_strong_edges(expanded_ws, paper_ws):
     """Four retrieved images an image are too few on the paper base (they find 40 % of its
     strong edges); the expansion through verified neighbours matches the pairs their
     homographies predict to overlap, and finds the edges exhaustive matching verifies with
     >= 50 inliers, testing half the pairs."""
     from vismem.features import FeatureReader
 
-    ws = tmp_path / "expand"
-    ws.mkdir()
-    for name in ("base.h5", "features.h5"):
-        shutil.copy(paper_ws / name, ws / name)
-    cfg = load_config(PAPER)
-    cfg = cfg.replace("graph", replace(cfg.graph, pairs="retrieval", top_k=4, expand=True))
-    build_graph.run(cfg, ws)
+    ws, cfg = expanded_ws, _expansion_config()
     full = build_graph.read_graph(paper_ws / "graph.h5")
     ret = build_graph.read_graph(ws / "graph.h5")
     strong = {
@@ -281,6 +295,41 @@ def test_retrieval_expansion_finds_the_exhaustive_graphs_strong_edges(tmp_path, 
     with h5py.File(ws / "graph.h5") as f:
         rounds = f.attrs["pairs_rounds"].tolist()
     assert rounds[0] == len(seeds) and len(rounds) >= 2 and sum(rounds) == len(tested)
+
+
+def test_expansion_interrupted_in_a_later_round_resumes_to_the_same_graph(
+    tmp_path, paper_ws, expanded_ws, monkeypatch
+):
+    """The rounds are replayed from the checkpoint (each depends only on the pairs verified
+    before it): no pair is verified twice, and the graph is the uninterrupted one."""
+    with h5py.File(expanded_ws / "graph.h5") as f:
+        rounds = f.attrs["pairs_rounds"].tolist()
+    stop = rounds[0] + rounds[1] + 3  # inside the third round
+    ws = _with_paper_features(tmp_path, paper_ws, "ws")
+    real = build_graph._match_task
+    calls = []
+
+    def interrupted(args):
+        if len(calls) == stop:
+            raise KeyboardInterrupt
+        calls.append(args[1:3])
+        return real(args)
+
+    monkeypatch.setattr(build_graph, "_match_task", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        cfg = _expansion_config()
+        build_graph.run(cfg.replace("graph", replace(cfg.graph, checkpoint_pairs=10)), ws)
+    again = []
+
+    def counting(args):
+        again.append(args[1:3])
+        return real(args)
+
+    monkeypatch.setattr(build_graph, "_match_task", counting)
+    build_graph.run(_expansion_config(), ws)
+    assert not set(calls) & set(again)  # no verified pair is redone
+    assert len(calls) + len(again) == sum(rounds)
+    _assert_same(_content(expanded_ws / "graph.h5"), _content(ws / "graph.h5"))
 
 
 def test_bad_expansion_options_name_the_key(tmp_path, small_base):
