@@ -153,33 +153,36 @@ def test_jobs_1_and_2_give_identical_graphs(tmp_path, small_base):
     _assert_same(_content(ws1 / "features.h5"), _content(ws2 / "features.h5"))
 
 
+_MATCH_TASK = build_graph._match_task
+
+
+def _match_calls(monkeypatch, stop: int | None = None) -> list:
+    """The pairs build-graph verifies from now on, recorded as they are (a
+    KeyboardInterrupt after ``stop`` of them, as a user's Ctrl-C)."""
+    calls = []
+
+    def task(args):
+        if len(calls) == stop:
+            raise KeyboardInterrupt
+        calls.append(args[1:3])
+        return _MATCH_TASK(args)
+
+    monkeypatch.setattr(build_graph, "_match_task", task)
+    return calls
+
+
 def test_interrupted_run_resumes_without_redoing_pairs(tmp_path, small_base, monkeypatch):
     ref = _ws_with_base(tmp_path, small_base, "ref")
     build_graph.run(_small_config(), ref)
     ws = _ws_with_base(tmp_path, small_base, "ws")
-    real = build_graph._match_task
-    calls = []
-
-    def interrupted(args):
-        if len(calls) == 25:
-            raise KeyboardInterrupt
-        calls.append(args[1:3])
-        return real(args)
-
-    monkeypatch.setattr(build_graph, "_match_task", interrupted)
+    calls = _match_calls(monkeypatch, stop=25)
     with pytest.raises(KeyboardInterrupt):
         build_graph.run(_small_config(checkpoint_pairs=10), ws)
     assert not (ws / "graph.h5").exists()
     assert list((ws / "graph.partial").glob("chunk_*.npz"))
     done = set(calls)
 
-    again = []
-
-    def counting(args):
-        again.append(args[1:3])
-        return real(args)
-
-    monkeypatch.setattr(build_graph, "_match_task", counting)
+    again = _match_calls(monkeypatch)
     build_graph.run(_small_config(), ws)
     assert not done & set(again)  # no verified pair is redone
     assert len(done) + len(again) == len(build_graph.read_graph(ws / "graph.h5").pairs["i"])
@@ -306,26 +309,11 @@ def test_expansion_interrupted_in_a_later_round_resumes_to_the_same_graph(
         rounds = f.attrs["pairs_rounds"].tolist()
     stop = rounds[0] + rounds[1] + 3  # inside the third round
     ws = _with_paper_features(tmp_path, paper_ws, "ws")
-    real = build_graph._match_task
-    calls = []
-
-    def interrupted(args):
-        if len(calls) == stop:
-            raise KeyboardInterrupt
-        calls.append(args[1:3])
-        return real(args)
-
-    monkeypatch.setattr(build_graph, "_match_task", interrupted)
+    calls = _match_calls(monkeypatch, stop=stop)
     with pytest.raises(KeyboardInterrupt):
         cfg = _expansion_config()
         build_graph.run(cfg.replace("graph", replace(cfg.graph, checkpoint_pairs=10)), ws)
-    again = []
-
-    def counting(args):
-        again.append(args[1:3])
-        return real(args)
-
-    monkeypatch.setattr(build_graph, "_match_task", counting)
+    again = _match_calls(monkeypatch)
     build_graph.run(_expansion_config(), ws)
     assert not set(calls) & set(again)  # no verified pair is redone
     assert len(calls) + len(again) == sum(rounds)
