@@ -105,8 +105,9 @@ class GraphConfig:
         "round", min=1,
     )  # fmt: skip
     expand_rounds: int = option(
-        10, doc="retrieval expansion: rounds at most (it stops earlier when nothing new is "
-        "predicted)", min=1,
+        40, doc="retrieval expansion: rounds at most (it stops earlier when no predicted pair "
+        "is left): enough for expand_pairs_per_round a round to reach the per-image bound",
+        min=1,
     )  # fmt: skip
     window: int = option(
         5, doc="sequential: each image is matched with the next `window` ones", min=1
