@@ -480,6 +480,7 @@ def report(
         ),
         *exhaustive_target(checked),
         precision_target(checked),
+        *variant_exponent_target(checked),
     ]  # fmt: skip
     data = {"jobs": a.jobs, "rows": rows, "exponents": exps, "not_measured": not_measured}
     if not a.no_record:
@@ -510,6 +511,30 @@ def exhaustive_target(checked: list[dict]) -> list[dict]:
             ),
             share >= 0.95,
             "exhaustive matching of the larger bases is not run (hours)",
+        )
+    ]
+
+
+def variant_exponent_target(checked: list[dict]) -> list[dict]:
+    """The other selection's time exponent and edges kept, where it was built on two sizes
+    or more (the expansion beside the default, or the reverse)."""
+    rows = [r for r in checked if len(selections(r)) == 2]
+    if len(rows) < 2:
+        return []
+    x = not rows[0].get("expand", True)
+    sel = [selections(r)[x] for r in rows]
+    e = fit_exponent([r["images"] for r in rows], [v["graph_s"] for v in sel])
+    worst = min(v["strong_kept"] / r["strong_edges"] for r, v in zip(rows, sel, strict=True))
+    times = ", ".join(f"{v['graph_s']:.0f} s" for v in sel)
+    pairs = ", ".join(str(v["pairs"]) for v in sel)
+    return [
+        results.target(
+            f"build-graph --pairs retrieval ({SELECTION[x]}), "
+            f"{'→'.join(str(r['images']) for r in rows)} images: time exponent, while keeping "
+            "≥ 95 % of the ≥ 50-inlier edges",
+            "≤ 1.1",
+            f"{e:.2f} ({times}; pairs {pairs}); edges kept: at worst {100 * worst:.1f} %",
+            e <= 1.1 and worst >= 0.95,
         )
     ]
 
