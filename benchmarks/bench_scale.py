@@ -279,6 +279,9 @@ def main() -> int:
     ap.add_argument("--variant-up-to", type=int, default=100,
                     help="also build the other selection (expand on/off) up to this "
                     "size")  # fmt: skip
+    ap.add_argument("--exhaustive-up-to", type=int, default=100,
+                    help="build the true exhaustive graph at the smallest size if it has at "
+                    "most this many images (n²/2 pairs)")  # fmt: skip
     ap.add_argument("--timeout", type=float, default=3600, help="per command, seconds")
     ap.add_argument(
         "--scene",
@@ -376,7 +379,7 @@ def main() -> int:
                         gcfg.replace("graph", replace(gcfg.graph, expand=not a.expand)).to_yaml()
                     )
                     variants.append((tag, alt_file, "retrieval"))
-                if n == min(sizes):
+                if n == min(sizes) and n <= a.exhaustive_up_to:
                     # the true exhaustive graph once: nothing strong outside overlapping pairs
                     variants.append(("exhaustive", cfg_file, "exhaustive"))
                 variant_edges = {}
