@@ -2,14 +2,16 @@
 issue-13 ones also their section of benchmarks/results.json, whose targets are then
 summarised in docs/BENCHMARKS.md.
 
-``make bench`` (no flag) is the bounded run, under an hour on 2 quiet cores: the quick
-graph/index figures, the COLMAP comparison, scaling at 100 and 400 images (17 min on 20 Dec:
-the 100-image base also builds the expansion's graph and the exhaustive one, ~5 min each),
-retrieval at 10⁵ and 10⁶ descriptors, a Dask worker lost mid-run (20 s). ``make bench
-ARGS=--full`` adds the 1600-image scaling run with its edge check, retrieval at 10⁷, the
-full graph/index run and the servo batch (about 1.5–2 hours more); ``--big`` also the
-6400-image base (retrieval only). The figures are machine- and load-dependent: run on a
-quiet machine, and compare as ratios within one run.
+``make bench`` (no flag) is the bounded run, under an hour on 2 quiet cores by the sum of its
+parts' times (not timed end to end since 20 Dec): the quick graph/index figures, the COLMAP
+comparison, scaling at 100 and 400 images (17 min: the 100-image base also builds the
+expansion's graph and the exhaustive one, ~5 min each), the same on the distinct scene with
+the expansion at 400 too (11 min), retrieval at 10⁵ and 10⁶ descriptors, a Dask worker lost
+mid-run (20 s). ``make bench ARGS=--full`` adds the 1600-image scaling runs with their edge
+check (on the distinct scene with the expansion too), retrieval at 10⁷, the full
+graph/index run and the servo batch (about 2 hours more); ``--big`` also the 6400-image base
+(retrieval only, 40 min). The figures are machine- and load-dependent: run on a quiet
+machine, and compare as ratios within one run.
 """
 
 from __future__ import annotations
@@ -30,6 +32,16 @@ def plan(full: bool, big: bool) -> list[list[str]]:
         ["bench_colmap.py", "--repeats", "5" if full else "3"],
         ["bench_scale.py", "--sizes", "100,400,1600" if full else "100,400"]
         + (["--big"] if big else []),
+        # the same grid without repeated content, with the expansion beside the default
+        [
+            "bench_scale.py",
+            "--scene",
+            "distinct",
+            "--sizes",
+            "100,400,1600" if full else "100,400",
+            "--variant-up-to",
+            "1600" if full else "400",
+        ],  # fmt: skip
         ["bench_retrieval.py", "--sizes", "1e5,1e6"],
         ["bench_batch_methods.py"],
         ["dask_lost_worker.py"],
