@@ -564,7 +564,9 @@ def run(
         raise
 
     with executor:
-        # 1. features, written as they come back (never all in memory)
+        # 1. features, written as they come back (no Python list of them; but write_artefact
+        # composes the file in memory, so its peak is about twice the file: the bound on
+        # scale measured at 6400 images, docs/BENCHMARKS.md)
         fyaml = config.to_yaml(["features"])
         if not overwrite and _features_current(ws.features, base_sha, fyaml):
             logger.info("%s is up to date: reused", ws.features)
