@@ -402,7 +402,8 @@ def conflict_verdicts(
     results: list[tuple], base_path, features_path, names: list[str], config
 ) -> dict[tuple[int, int], ConflictVerdict]:
     """The conflicting-observation check of each accepted pair of ``results`` (build-graph's
-    records), as :func:`apply_to_pairs` computes it; pass them to it as ``known``."""
+    records), as :func:`apply_to_pairs` computes it, in this process; pass them to it as
+    ``known`` (build-graph runs :func:`pair_verdict` on its executor instead)."""
     cfg = config.graph_checks
     if not cfg.conflicting:
         return {}
@@ -412,6 +413,34 @@ def conflict_verdicts(
             for k, r in enumerate(results)
             if r[5]
         }
+
+
+def pair_verdict(r: tuple, image, features, cfg: GraphChecksConfig, mcfg, seed: int):
+    """The conflicting-observation :class:`ConflictVerdict` of one accepted record ``r`` from
+    ``image(k)``, the grey image of node k, and ``features(k)``, its
+    :class:`~vismem.features.Features`; ``mcfg``, ``seed``: build-graph's matching config and
+    seed. What an executor's worker computes; the same as :func:`conflict_verdicts` gives."""
+    rematch = _rematcher([r], features, mcfg, seed)
+    return _conflict_check(_checked(r), 0, image, lambda k: features(k).keypoints_uv, cfg, rematch)
+
+
+def _rematcher(results: list[tuple], features, mcfg, seed: int):
+    """rematch(row, rejected) of :func:`check_edges` over ``features(k)``: the pair fitted
+    again, with its own seed moved on by the fits rejected, without the matches the rejected
+    homographies explain."""
+    from vismem.matching import match_pair
+    from vismem.stages.build_graph import pair_seed
+
+    def rematch(r: int, rejected: tuple):
+        i, j = results[r][0], results[r][1]
+        fa, fb = features(i), features(j)
+        pm = match_pair(fa, fb, fa.image_size, fb.image_size, mcfg,
+                        pair_seed(seed, i, j) + len(rejected), exclude=rejected)  # fmt: skip
+        if not pm.accepted:
+            return None
+        return np.asarray(pm.a_G_b, np.float64), pm.inliers_idx.astype(np.int32)
+
+    return rematch
 
 
 def apply_to_pairs(
@@ -445,8 +474,6 @@ def _sources(results: list[tuple], base_path, features_path, names: list[str], c
     from vismem.base import read_base_image
     from vismem.features import FeatureReader
     from vismem.imageio import to_grey_u8
-    from vismem.matching import match_pair
-    from vismem.stages.build_graph import pair_seed
 
     with h5py.File(base_path, "r") as fb, FeatureReader(features_path) as reader:
 
@@ -458,17 +485,9 @@ def _sources(results: list[tuple], base_path, features_path, names: list[str], c
         def keypoints(k: int) -> np.ndarray:
             return reader[names[k]].keypoints_uv
 
-        def rematch(r: int, rejected: tuple):
-            i, j = results[r][0], results[r][1]
-            fa, fb_ = reader[names[i]], reader[names[j]]
-            seed = pair_seed(config.graph.seed, i, j) + len(rejected)
-            pm = match_pair(
-                fa, fb_, fa.image_size, fb_.image_size, config.matching, seed, exclude=rejected
-            )
-            if not pm.accepted:
-                return None
-            return np.asarray(pm.a_G_b, np.float64), pm.inliers_idx.astype(np.int32)
-
+        rematch = _rematcher(
+            results, lambda k: reader[names[k]], config.matching, config.graph.seed
+        )
         sizes = [
             (int(fb["images"][nm].attrs["width"]), int(fb["images"][nm].attrs["height"]))
             for nm in names

@@ -318,12 +318,10 @@ def _extract_image_task(args):
     return name, extract(to_grey_u8(image), fcfg)
 
 
-def _match_task(args):
-    """(features.h5 path, i, j, matching config, seed): a worker of this machine reads the two
-    images' features (the ones it read last are kept)."""
+def _worker_reader(features_path: str):
+    """This worker's reader of ``features_path`` (the features it read last are kept)."""
     from vismem.features import FeatureReader
 
-    features_path, i, j, mcfg, seed = args
     st = os.stat(features_path)
     # the file itself, not only its name: a rerun may have replaced it
     key = (features_path, st.st_ino, st.st_mtime_ns)
@@ -331,9 +329,57 @@ def _match_task(args):
         if _WORKER.get("features") is not None:
             _WORKER["features"].close()
         _WORKER.update(key=key, features=FeatureReader(features_path, cache=256))
-    reader = _WORKER["features"]
+    return _WORKER["features"]
+
+
+def _worker_image(base_path: str, name: str) -> np.ndarray:
+    """The grey image ``name`` of ``base_path`` (the last few read are kept: a worker's
+    pairs come in order, so most share an image with the one before)."""
+    import h5py
+
+    from vismem.base import read_base_image
+    from vismem.imageio import to_grey_u8
+
+    st = os.stat(base_path)
+    key = (base_path, st.st_ino, st.st_mtime_ns)
+    if _WORKER.get("base_key") != key:
+        if _WORKER.get("base") is not None:
+            _WORKER["base"].close()
+        _WORKER.update(base_key=key, base=h5py.File(base_path, "r"), images={})
+    images = _WORKER["images"]
+    if name not in images:
+        if len(images) >= 16:
+            images.pop(next(iter(images)))
+        images[name] = to_grey_u8(read_base_image(_WORKER["base"], name))
+    return images[name]
+
+
+def _match_task(args):
+    """(features.h5 path, i, j, matching config, seed): a worker of this machine reads the two
+    images' features."""
+    features_path, i, j, mcfg, seed = args
+    reader = _worker_reader(features_path)
     names = reader.names
     return verify_pair(reader[names[i]], reader[names[j]], i, j, mcfg, seed)
+
+
+def _conflict_task(args):
+    """(base.h5 path, features.h5 path, an accepted record, checks config, matching config,
+    seed): its conflicting-observation check on a worker of this machine, which reads the two
+    images and their features."""
+    base_path, features_path, r, *cfgs = args
+    reader = _worker_reader(features_path)
+    names = reader.names
+    return graph_checks.pair_verdict(
+        r, lambda k: _worker_image(base_path, names[k]), lambda k: reader[names[k]], *cfgs
+    )
+
+
+def _conflict_chunk_task(args):
+    """(accepted records, {node: grey image}, {node: Features}, checks config, matching
+    config, seed): their checks on a cluster, with the data they need."""
+    records, images, feats, *cfgs = args
+    return [graph_checks.pair_verdict(r, images.get, feats.get, *cfgs) for r in records]
 
 
 def _match_chunk_task(args):
@@ -379,6 +425,56 @@ def _verified(executor, features_path: Path, reader, todo: list, mcfg, seed: int
     )
     for results in executor.map(_match_chunk_task, tasks):
         yield from results
+
+
+def _conflicts(executor, ws: Workspace, reader, records: list, config) -> dict:
+    """{(i, j): ConflictVerdict} of the accepted pairs of ``records``, from ``executor``'s
+    workers (each depends on its pair alone: the same whatever the executor)."""
+    todo = [r for r in records if r[5]]
+    if not config.graph_checks.conflicting or not todo:
+        return {}
+    cfgs = (config.graph_checks, config.matching, config.graph.seed)
+    if executor.shares_files:
+        tasks = [(str(ws.base), str(ws.features), r, *cfgs) for r in todo]
+        verdicts = executor.map(_conflict_task, tasks, single_thread=True, chunksize=4)
+    else:
+        verdicts = _conflicts_on_cluster(executor, ws, reader, todo, cfgs)
+    out = {}
+    b = bar("check overlaps", total=len(todo))
+    try:
+        for r, v in zip(todo, verdicts, strict=True):
+            out[(r[0], r[1])] = v
+            b.update()
+    finally:
+        b.close()
+    return out
+
+
+def _conflicts_on_cluster(executor, ws: Workspace, reader, todo: list, cfgs, chunk: int = 8):
+    """The verdicts of ``todo`` from a cluster's workers: each image and its features go to
+    the cluster once, a chunk of pairs at a time names the ones it needs."""
+    import h5py
+
+    from vismem.base import read_base_image
+    from vismem.imageio import to_grey_u8
+
+    used = sorted({k for r in todo for k in (r[0], r[1])})
+    images, feats = {}, {}
+    with h5py.File(ws.base, "r") as fb:
+        for s in range(0, len(used), 64):  # a few images in this process's memory at a time
+            batch = used[s : s + 64]
+            grey = [to_grey_u8(read_base_image(fb, reader.names[k])) for k in batch]
+            images.update(zip(batch, executor.scatter(grey), strict=True))
+            sent = executor.scatter([reader[reader.names[k]] for k in batch])
+            feats.update(zip(batch, sent, strict=True))
+    chunks = [todo[s : s + chunk] for s in range(0, len(todo), chunk)]
+    tasks = (
+        (c, {k: images[k] for r in c for k in r[:2]}, {k: feats[k] for r in c for k in r[:2]},
+         *cfgs)
+        for c in chunks
+    )  # fmt: skip
+    for verdicts in executor.map(_conflict_chunk_task, tasks):
+        yield from verdicts
 
 
 # --- the checkpoint of an interrupted run ------------------------------------------------
@@ -618,14 +714,16 @@ def run(
                 done = [ckpt.done[(int(i), int(j))] for i, j in pairs]
                 # an edge predicts only once it survived the check of its own overlap: a
                 # repeated photo's false edges would otherwise predict the whole base
-                found = graph_checks.conflict_verdicts(done, ws.base, ws.features, names, config)
-                verdicts.update(found)
+                verdicts.update(_conflicts(executor, ws, reader, done, config))
                 expansion.add(_checked_record(r, verdicts) for r in done)
                 if len(rounds) > g.expand_rounds:
                     break
                 pairs = expansion.next_pairs()
             tested = sorted(expansion.tested) if expansion is not None else pairs.tolist()
-    results = [ckpt.done[(int(i), int(j))] for i, j in tested]
+            results = [ckpt.done[(int(i), int(j))] for i, j in tested]
+            # the conflicting-observation check of every accepted pair, on the executor too
+            rest = [r for r in results if (r[0], r[1]) not in verdicts]
+            verdicts.update(_conflicts(executor, ws, reader, rest, config))
     # the graph as a whole against false edges from repeated content (vismem.graph_checks)
     results, checks = graph_checks.apply_to_pairs(
         results, ws.base, ws.features, names, config, known=verdicts
