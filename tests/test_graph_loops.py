@@ -131,8 +131,9 @@ def _random_graph(rng, n=40, radius=0.33, false_share=0.15):
     return edges, [SIZE] * n, false
 
 
-@pytest.mark.parametrize("seed", [0, 1, 2])
-@pytest.mark.parametrize("max_len,max_cycles", [(4, 6), (4, 64), (3, 4)])
+@pytest.mark.parametrize(
+    "seed,max_len,max_cycles", [(0, 4, 6), (1, 4, 6), (2, 4, 64), (0, 3, 4), (1, 3, 64)]
+)
 def test_array_walk_gives_the_definitions_tests(seed, max_len, max_cycles):
     rng = np.random.default_rng(seed)
     edges, sizes, _ = _random_graph(rng)

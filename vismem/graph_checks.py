@@ -296,7 +296,8 @@ class CheckResults:
 class ConflictVerdict:
     """The conflicting-observation check of one accepted pair: it depends on that pair
     alone (its images, homography, inliers and seed), so it can be computed as soon as the
-    pair is verified (build-graph's retrieval expansion does, round by round)."""
+    pair is verified, on any worker (build-graph's executor does, round by round in the
+    retrieval expansion)."""
 
     accepted: bool
     reason: str
@@ -347,7 +348,7 @@ def check_edges(
     pair; ``images(k)`` the grey image of node k; ``keypoints(k)`` its (N, 2) keypoints;
     ``rematch(row, rejected_Gs)`` fits the pair again without the matches those
     homographies explain: (G, inliers) if that passes the edge rule, else None.
-    ``known``: {(i, j): ConflictVerdict} already computed (by :func:`conflict_verdicts`).
+    ``known``: {(i, j): ConflictVerdict} already computed (by :func:`pair_verdict`).
     Deterministic: the result depends only on the pairs, the images and the config.
     """
     t0 = time.perf_counter()
@@ -398,28 +399,12 @@ def _checked(r: tuple) -> tuple:
     return (r[0], r[1], r[2], np.asarray(r[3]).reshape(-1, 2), r[5], r[6])
 
 
-def conflict_verdicts(
-    results: list[tuple], base_path, features_path, names: list[str], config
-) -> dict[tuple[int, int], ConflictVerdict]:
-    """The conflicting-observation check of each accepted pair of ``results`` (build-graph's
-    records), as :func:`apply_to_pairs` computes it, in this process; pass them to it as
-    ``known`` (build-graph runs :func:`pair_verdict` on its executor instead)."""
-    cfg = config.graph_checks
-    if not cfg.conflicting:
-        return {}
-    with _sources(results, base_path, features_path, names, config) as (image, kp, rematch, _):
-        return {
-            (r[0], r[1]): _conflict_check(_checked(r), k, image, kp, cfg, rematch)
-            for k, r in enumerate(results)
-            if r[5]
-        }
-
-
 def pair_verdict(r: tuple, image, features, cfg: GraphChecksConfig, mcfg, seed: int):
     """The conflicting-observation :class:`ConflictVerdict` of one accepted record ``r`` from
     ``image(k)``, the grey image of node k, and ``features(k)``, its
     :class:`~vismem.features.Features`; ``mcfg``, ``seed``: build-graph's matching config and
-    seed. What an executor's worker computes; the same as :func:`conflict_verdicts` gives."""
+    seed. What an executor's worker computes (build-graph passes the verdicts to
+    :func:`apply_to_pairs` as ``known``); the same as :func:`check_edges` gives."""
     rematch = _rematcher([r], features, mcfg, seed)
     return _conflict_check(_checked(r), 0, image, lambda k: features(k).keypoints_uv, cfg, rematch)
 
@@ -449,7 +434,7 @@ def apply_to_pairs(
     """build-graph's one call: ``results`` are its verified pairs (i, j, G, inliers,
     tentative, accepted, reason, seconds), in order; the images are read from ``base.h5``
     and the features from ``features.h5`` as the checks need them (never all in memory).
-    ``known``: the :func:`conflict_verdicts` of some of them, already computed.
+    ``known``: the :func:`pair_verdict` of some of them, already computed.
     Returns the pairs with the checks' verdicts (and, for a pair refitted, its new
     homography and inliers) and the :class:`CheckResults` to record."""
     with _sources(results, base_path, features_path, names, config) as (image, kp, rematch, sz):
