@@ -184,10 +184,61 @@ def exact_top(base: Base, Q, k: int):
     return D, I
 
 
+def image_votes(I: np.ndarray, ids: np.ndarray, n_images: int) -> np.ndarray:
+    """(n_images,) votes of one query's neighbours ``I`` (−1: none)."""
+    return np.bincount(ids[I[I >= 0]], minlength=n_images)
+
+
 def top_image(I: np.ndarray, ids: np.ndarray, n_images: int) -> int:
     """The voted image of one query's neighbours (most votes, ties by lowest id)."""
-    img = ids[I[I >= 0]]
-    return int(np.argmax(np.bincount(img, minlength=n_images)))
+    return int(np.argmax(image_votes(I, ids, n_images)))
+
+
+#: a near-tie: exact search's runner-up has at least this share of its top image's votes
+NEAR_TIE = 0.95
+
+
+def wilson(hits: int, n: int, z: float = 1.96) -> tuple[float, float]:
+    """95 % Wilson interval of a proportion of ``hits`` in ``n``."""
+    if n == 0:
+        return (0.0, 1.0)
+    p = hits / n
+    c = (p + z * z / (2 * n)) / (1 + z * z / n)
+    h = z * np.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+    return (float(max(0.0, c - h)), float(min(1.0, c + h)))
+
+
+def ties(exact_votes: list[np.ndarray]) -> dict:
+    """How many queries exact search itself barely decides: an exact tie (two images share
+    the top vote) or a near-tie (the runner-up has ≥ NEAR_TIE of the top's votes)."""
+    exact = near = 0
+    for v in exact_votes:
+        top2 = np.sort(v)[-2:] if len(v) > 1 else np.array([0, v.max(initial=0)])
+        exact += int(top2[1] > 0 and top2[0] == top2[1])
+        near += int(top2[0] != top2[1] and top2[0] >= NEAR_TIE * top2[1])
+    return {"exact_ties": exact, "near_ties": near}
+
+
+def score(exact_votes: list[np.ndarray], tops: list[int]) -> dict:
+    """Recall@1 of the voted image against exact search, over the queries.
+
+    Strict (the issue's figure, the one targets are scored on): the approximate top image is
+    exact search's top image, an exact tie broken by lowest id. Tie-aware: it is one of exact
+    search's top images (it has the same exact vote as the top), so that an exact tie, which
+    no search can break "right", is not a miss. Each miss is listed with the exact votes of
+    both images.
+    """
+    strict, aware, misses = 0, 0, []
+    for q, (v, a) in enumerate(zip(exact_votes, tops, strict=True)):
+        e = int(np.argmax(v))
+        strict += a == e
+        aware += int(v[a] == v[e])
+        if a != e:
+            misses.append({"query": q, "exact_top": e, "approx_top": a, "tie": bool(v[a] == v[e]),
+                           "exact_votes": [int(v[e]), int(v[a])]})  # fmt: skip
+    n = len(tops)
+    return {"recall1_image": strict / n, "recall1_image_tie_aware": aware / n,
+            "recall1_image_ci95": wilson(strict, n), "misses": misses}  # fmt: skip
 
 
 def ivfpq(base: Base, d: int, nprobe: int, seed: int = 1234):
@@ -236,6 +287,67 @@ def loaded_resident(vi, tmp: Path) -> tuple[float, float]:
     return grown, size
 
 
+def write_floats(base: Base, path: Path) -> None:
+    """The base's float descriptors as one contiguous HDF5 array, chunk by chunk, as
+    features.h5 stores an image's: what ``index.rerank`` reads its candidates' rows from."""
+    import h5py
+
+    with h5py.File(path, "w") as f:
+        ds = None
+        at = 0
+        for Xc in base.chunks():
+            if ds is None:
+                ds = f.create_dataset("descriptors", (base.n, Xc.shape[1]), "<f4")
+            ds[at : at + len(Xc)] = Xc
+            at += len(Xc)
+
+
+def measured_rows(path: Path):
+    """DescriptorRows that also record the resident set at its largest in a query: after the
+    candidates' pages are read and before they are released."""
+    from vismem.retrieval import DescriptorRows
+
+    class MeasuredRows(DescriptorRows):
+        peak_mb = 0.0
+
+        def _release(self):
+            self.peak_mb = max(self.peak_mb, rss_mb())
+            super()._release()
+
+    r = DescriptorRows.from_hdf5(path, ["descriptors"])
+    return MeasuredRows(r.path, r.offsets, np.diff(r.starts), r.dim)
+
+
+def evict(path: Path) -> None:
+    """Drop this one file's pages from the OS page cache (a cold read; nothing else evicted)."""
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.posix_fadvise(fd, 0, 0, os.POSIX_FADV_DONTNEED)
+    finally:
+        os.close(fd)
+
+
+def exact_answers(base: Base, Q: np.ndarray, args) -> tuple[np.ndarray, float]:
+    """Exact search's k nearest of every query descriptor, and its time; read from
+    ``--exact-cache`` when it holds the answers of this very base and queries."""
+    import hashlib
+
+    key = hashlib.sha256(Q.tobytes() + np.asarray(base.ids).tobytes()
+                         + repr((base.n, args.copy_sigma, K)).encode()).hexdigest()  # fmt: skip
+    cache = args.exact_cache and Path(f"{args.exact_cache}.{base.n:.0e}.npz")
+    if cache and cache.exists():
+        z = np.load(cache)
+        if str(z["key"]) == key:
+            print(f"exact answers from {cache}", flush=True)
+            return z["I"], float(z["seconds"])
+    t = time.perf_counter()
+    _, Ie = exact_top(base, Q, K)
+    s = time.perf_counter() - t
+    if cache:
+        np.savez(cache, I=Ie, seconds=s, key=key)
+    return Ie, s
+
+
 def bench_size(base: Base, queries, args, tmp: Path) -> list[dict]:
     import faiss
 
@@ -246,17 +358,19 @@ def bench_size(base: Base, queries, args, tmp: Path) -> list[dict]:
     Q = np.concatenate(queries)
     bounds = np.cumsum([0] + [len(q) for q in queries])
     set_threads(0)
-    t = time.perf_counter()
-    _, Ie = exact_top(base, Q, K)
-    exact_all_s = time.perf_counter() - t
-    exact_top_images = [top_image(Ie[bounds[q] : bounds[q + 1]], ids, n_images)
-                        for q in range(len(queries))]  # fmt: skip
+    Ie, exact_all_s = exact_answers(base, Q, args)
+    exact_votes = [image_votes(Ie[bounds[q] : bounds[q + 1]], ids, n_images)
+                   for q in range(len(queries))]  # fmt: skip
+    tie_counts = ties(exact_votes)
+    rerank = [int(f) for f in args.rerank.split(",") if f]
     big = base.X is None
     rows = [{"size": n, "index": "exact", "build_s": 0.0,
              "query_ms": 1e3 * exact_all_s / len(queries), "recall1_image": 1.0,
+             "recall1_image_tie_aware": 1.0, "queries": len(queries), **tie_counts,
              "recall1_descriptor": 1.0, "resident_mb": None if big else base.X.nbytes / 2**20,
              "note": ("chunked over generated copies, every core" if big else "every core") +
              f"; time of all {len(queries)} queries / {len(queries)}"}]  # fmt: skip
+    print(n, "exact ties / near-ties", tie_counts, flush=True)
     print(n, "exact", f"{rows[-1]['query_ms']:.1f} ms", flush=True)
     kinds = ["ivf_sq8", "ivfpq"] if big else ["ivf", "hnsw", "ivf_sq8", "ivfpq"]
     if big:
@@ -310,45 +424,74 @@ def bench_size(base: Base, queries, args, tmp: Path) -> list[dict]:
                 getattr(index, "nlist", ""), getattr(index, "nprobe", "")),
         }[kind]  # fmt: skip
         # the default search, then the same index searching twice as wide (a query-time
-        # setting: what recall the default leaves, for the price of its latency)
-        for wide in (False, True) if kind != "ivfpq" else (False,):
+        # setting: what recall the default leaves, for the price of its latency), then
+        # ivf_sq8's codes re-ranked by exact distance from the floats on disk (k-factors
+        # --rerank, also query-time)
+        variants = [(1, 0), (2, 0)] if kind != "ivfpq" else [(1, 0)]
+        floats = None
+        if kind == "ivf_sq8" and rerank:
+            variants += [(1, f) for f in rerank]
+            floats_path = tmp / "floats.h5"
+            t = time.perf_counter()
+            write_floats(base, floats_path)
+            extra["floats_on_disk_mb"] = floats_path.stat().st_size / 2**20
+            print(n, f"floats written in {time.perf_counter() - t:.1f} s", flush=True)
+            floats = vi.floats = measured_rows(floats_path)
+        for mult, factor in variants:
             label = kind
             if kind in ("ivf", "ivf_sq8"):
-                index.nprobe = vi.cfg.ivf_nprobe * (2 if wide else 1)
-                label += f" nprobe {index.nprobe}" + (" (wider)" if wide else "")
+                index.nprobe = vi.cfg.ivf_nprobe * mult
+                vi.cfg = replace(vi.cfg, rerank=factor)
+                label += f" nprobe {index.nprobe}" + (" (wider)" if mult > 1 else "")
+                label += f" rerank {factor}" if factor else ""
             elif kind == "hnsw":
-                index.hnsw.efSearch = vi.cfg.hnsw_ef_search * (2 if wide else 1)
-                label += f" efSearch {index.hnsw.efSearch}" + (" (wider)" if wide else "")
-            lat, Ia_all = [], []
+                index.hnsw.efSearch = vi.cfg.hnsw_ef_search * mult
+                label += f" efSearch {index.hnsw.efSearch}" + (" (wider)" if mult > 1 else "")
+            lat, Ia_all, grown = [], [], 0.0
             for q in queries:  # one query = one image's 1000 descriptors, timed alone
+                if factor:
+                    floats.peak_mb = before = rss_mb()
                 tq = time.perf_counter()
                 _, Ia = search(np.ascontiguousarray(q, np.float32), K)
                 lat.append((time.perf_counter() - tq) * 1e3)
                 Ia_all.append(Ia)
+                if factor:
+                    grown = max(grown, floats.peak_mb - before)
+            row_extra = dict(extra)
+            if factor:
+                # the floats' file read cold (its pages evicted from the OS cache before each
+                # query): the latency when the 4.8 GB are not in the page cache
+                cold = []
+                for q in queries[:5]:
+                    evict(floats.path)
+                    tq = time.perf_counter()
+                    search(np.ascontiguousarray(q, np.float32), K)
+                    cold.append((time.perf_counter() - tq) * 1e3)
+                row_extra.update(query_ms_cold=float(np.median(cold)), query_ms_cold_all=cold,
+                                 query_peak_rss_growth_mb=grown,
+                                 index_resident_mb=resident)  # fmt: skip
             tops = [top_image(Ia, ids, n_images) for Ia in Ia_all]
-            # a missed query: its exact and approximate top images, with the exact votes of
-            # each (a near-tie of the exact vote, or a real loss)
-            misses = []
-            for q, (a_top, e_top) in enumerate(zip(tops, exact_top_images, strict=True)):
-                if a_top != e_top:
-                    v = np.bincount(ids[Ie[bounds[q] : bounds[q + 1]].ravel()],
-                                    minlength=n_images)  # fmt: skip
-                    misses.append({"query": q, "exact_top": e_top, "approx_top": a_top,
-                                   "exact_votes": [int(v[e_top]), int(v[a_top])]})  # fmt: skip
             Ia = np.concatenate(Ia_all)
             rows.append({
                 "size": n, "index": label, "build_s": build_s,
                 "query_ms": float(np.median(lat[:5])), "query_ms_all": lat[:5],
-                "recall1_image": float(np.mean(np.array(tops) == np.array(exact_top_images))),
+                **score(exact_votes, tops), **tie_counts,
                 "recall1_descriptor": float(np.mean(Ia[:, 0] == Ie[:, 0])),
-                "queries": len(queries), "misses": misses, "resident_mb": resident, **extra,
-                "note": note,
+                "queries": len(queries), "resident_mb": resident + grown, **row_extra,
+                "note": note + (f"; rerank {factor}: k·{factor} candidates re-ranked from the "
+                                "floats on disk" if factor else ""),
             })  # fmt: skip
             r = rows[-1]
             print(n, label, f"build {build_s:.1f} s", f"{r['query_ms']:.1f} ms",
-                  f"recall@1 image {r['recall1_image']:.2f}",
-                  f"descr {r['recall1_descriptor']:.3f}", f"resident {resident:.0f} MB",
-                  f"misses {misses}", flush=True)  # fmt: skip
+                  f"cold {r.get('query_ms_cold', float('nan')):.0f} ms",
+                  f"recall@1 image {r['recall1_image']:.2f}"
+                  f" (tie-aware {r['recall1_image_tie_aware']:.2f})",
+                  f"descr {r['recall1_descriptor']:.3f}", f"resident {r['resident_mb']:.0f} MB",
+                  f"misses {r['misses']}", flush=True)  # fmt: skip
+        if floats is not None:
+            floats.close()
+            vi.floats = None
+            floats_path.unlink()
         del index, search
         if kind != "ivfpq":
             del vi
@@ -368,8 +511,10 @@ def report(a, sizes, rows, notes, load0) -> None:
         nearest = min(sub, key=lambda r: (-r["recall1_image"], r["query_ms"]), default=None)
         best = min(ok, key=lambda r: r["query_ms"]) if ok else nearest
         measured = "—" if best is None else (
-            f"{best['index']}: {best['query_ms']:.1f} ms, recall@1 {best['recall1_image']:.2f}, "
-            f"{best['resident_mb']:.0f} MB")  # fmt: skip
+            f"{best['index']}: {best['query_ms']:.1f} ms, recall@1 {best['recall1_image']:.2f}"
+            + (f" (tie-aware {best['recall1_image_tie_aware']:.2f}, over {best['queries']})"
+               if "recall1_image_tie_aware" in best else "")
+            + f", {best['resident_mb']:.0f} MB")  # fmt: skip
         load = (f"run of {best['run']}" if best is not None and "run" in best
                 else f"load {load0[0]:.1f}–{load1[0]:.1f}")  # fmt: skip
         targets.append(results.target(
@@ -394,24 +539,38 @@ def report(a, sizes, rows, notes, load0) -> None:
         "Query = the 1000 strongest descriptors of a held-out image, k = 5 votes each, FAISS "
         f"on {a.threads or 'every'} thread(s) (builds on every core); latency = median over "
         f"the first 5 queries; recall@1 over all {a.queries} = same top image as exact search "
-        "(image) and same nearest descriptor (descriptor); resident = the index's serialised "
+        "(image, strict: an exact tie broken by lowest id; the targets are scored on it, with "
+        "its 95 % Wilson interval) and same nearest descriptor (descriptor); tie-aware = the "
+        "top image has the same exact vote as exact search's top (an exact tie is not a miss)"
+        f"; exact search's own ties / near-ties (runner-up ≥ {NEAR_TIE:.0%} of the top's "
+        "votes) among the queries are counted; resident = the index's serialised "
         "size (plus the descriptors the VoteIndex keeps), except for ivf_sq8: the measured "
         "growth of the resident set on reading the index back from its file (plus its image "
-        "ids); build peak = the resident set's peak growth while building.",
+        "ids), and for rerank rows plus the largest growth during a query (the candidates' "
+        "mapped pages of the floats file, measured before they are released); cold = the "
+        "latency with the floats file evicted from the page cache before each query; build "
+        "peak = the resident set's peak growth while building.",
         "",
-        "| descriptors | index | build s | query ms | recall@1 image | recall@1 descriptor | "
-        "resident MB | build peak MB | note |", "|---|---|---|---|---|---|---|---|---|",
+        "| descriptors | index | build s | query ms | cold ms | recall@1 image (95 % CI) | "
+        "tie-aware | ties / near | recall@1 descriptor | resident MB | build peak MB | note |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]  # fmt: skip
     for r in rows:
         if "query_ms" not in r:
-            lines.append(f"| {r['size']:.0e} | {r['index']} | | | | | | | {r['note']} |")
+            lines.append(f"| {r['size']:.0e} | {r['index']} |" + " |" * 9 + f" {r['note']} |")
             continue
-        res = "—" if r.get("resident_mb") is None else f"{r['resident_mb']:.0f}"
-        pk = r.get("build_peak_rss_growth_mb")
-        pk = "—" if pk is None else f"{pk:.0f}"
+
+        def fmt(key, spec, r=r):
+            return "—" if r.get(key) is None else format(r[key], spec)
+
+        ci = r.get("recall1_image_ci95")
+        ci = f" ({ci[0]:.2f}–{ci[1]:.2f})" if ci else ""
+        tn = "—" if "exact_ties" not in r else f"{r['exact_ties']} / {r['near_ties']}"
         lines.append(f"| {r['size']:.0e} | {r['index']} | {r['build_s']:.1f} | "
-                     f"{r['query_ms']:.1f} | {r['recall1_image']:.2f} | "
-                     f"{r['recall1_descriptor']:.3f} | {res} | {pk} | {r['note']}"
+                     f"{r['query_ms']:.1f} | {fmt('query_ms_cold', '.0f')} | "
+                     f"{r['recall1_image']:.2f}{ci} | {fmt('recall1_image_tie_aware', '.2f')} | "
+                     f"{tn} | {r['recall1_descriptor']:.3f} | {fmt('resident_mb', '.0f')} | "
+                     f"{fmt('build_peak_rss_growth_mb', '.0f')} | {r['note']}"
                      + (f" (run of {r['run']})" if "run" in r else "") + " |")  # fmt: skip
     a.out.write_text("\n".join(lines) + "\n")
     print(f"wrote {a.out}")
@@ -431,6 +590,13 @@ def kept_rows(a, sizes: list[int]) -> list[dict]:
             if r["size"] in sizes and r["index"].split()[0] not in run]  # fmt: skip
 
 
+def unmeasured(kept: list[dict], rows: list[dict]) -> list[dict]:
+    """The kept rows this run has no row of the same label for (its "not measured" notes
+    included)."""
+    done = {(r["size"], r["index"]) for r in rows}
+    return [r for r in kept if (r["size"], r["index"]) not in done]
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--sizes", default="1e5,1e6,1e7")
@@ -440,6 +606,12 @@ def main() -> int:
     ap.add_argument("--queries", type=int, default=10,
                     help="held-out query images (recall: all; latency: the first 5)")  # fmt: skip
     ap.add_argument("--pq-nprobe", type=int, default=32)
+    ap.add_argument("--rerank", default="2,4,8",
+                    help="ivf_sq8's re-rank k-factors to measure (empty: none); the floats "
+                    "are written to a file for them and read row by row")  # fmt: skip
+    ap.add_argument("--exact-cache", default="",
+                    help="file prefix: keep exact search's answers (a 10⁷ run's longest "
+                    "step), reused when the base and queries are the same")  # fmt: skip
     ap.add_argument(
         "--kinds",
         default="",
@@ -486,8 +658,8 @@ def main() -> int:
                              f" copies, σ {a.copy_sigma} per component")  # fmt: skip
             rows += bench_size(base, queries, a, tmp)
             del base
-            report(a, sizes, rows + kept, notes, load0)
-    report(a, sizes, rows + kept, notes, load0)
+            report(a, sizes, rows + unmeasured(kept, rows), notes, load0)
+    report(a, sizes, rows + unmeasured(kept, rows), notes, load0)
     return 0
 
 

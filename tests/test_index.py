@@ -179,6 +179,34 @@ def test_compressed_index_through_the_stage(tmp_path, paper_ws):
         assert loaded.votes.query(q, top=1)[0][0] == exact.votes.query(q, top=1)[0][0] == k
 
 
+def test_reranked_index_reads_its_floats_from_the_workspace_features(tmp_path, paper_ws):
+    """ivf_sq8 with index.rerank: open_index maps features.h5 beside index.h5 (nothing read
+    until a query), a query reads its candidates' rows only and votes as exact search does;
+    without that features.h5 the index is refused with a message naming it."""
+    import shutil
+
+    ws = tmp_path / "rerank"
+    ws.mkdir()
+    for f in ("base.h5", "features.h5"):
+        shutil.copy(paper_ws / f, ws / f)
+    cfg = load_config(PAPER)
+    index_stage.run(cfg.replace("index", replace(cfg.index, kind="ivf_sq8", rerank=4)), ws)
+    loaded = index_stage.open_index(ws / "index.h5")
+    exact = index_stage.open_index(paper_ws / "index.h5")
+    rows = loaded.votes.floats
+    assert loaded.votes.reranks and rows is not None and rows.rows_read == 0
+    assert len(rows) == len(exact.votes) and loaded.votes.descriptors.shape[0] == 0
+    names, feats, _ = read_features(ws / "features.h5")
+    for k in (3, 7, 20):
+        q = feats[names[k]].descriptors[:300]
+        assert loaded.votes.query(q, top=1)[0][0] == exact.votes.query(q, top=1)[0][0] == k
+    assert 0 < rows.rows_read <= 3 * 300 * 5 * 4 < 3 * len(rows)
+    rows.close()
+    (ws / "features.h5").rename(ws / "moved.h5")
+    with pytest.raises(BadInput, match="features.h5.*does not exist"):
+        index_stage.open_index(ws / "index.h5")
+
+
 def test_cli_rejects_a_bad_index_kind(tmp_path, paper_ws):
     bad = tmp_path / "bad.yaml"
     bad.write_text("index:\n  kind: ivf_pq\n")

@@ -190,3 +190,113 @@ def test_exact_index_copies_nothing_into_faiss_until_searched(rng):
     Q = descs[2][:50] + 0.01
     again = VoteIndex.from_arrays(arrays, vi.names, vi.cfg)
     assert np.array_equal(again.votes(Q, 3), _brute_votes(descs, Q, 3))
+
+
+# -- re-ranking a compressed kind's candidates from the floats on disk ---------------------
+
+
+def _on_disk(path, descs):
+    """``descs`` as features.h5 stores them (one contiguous float32 array an image), after a
+    few odd bytes so that no row starts aligned."""
+    import h5py
+
+    from vismem.retrieval import DescriptorRows
+
+    with h5py.File(path, "w") as f:
+        f.create_dataset("pad", data=np.zeros(3, np.uint8))
+        for i, d in enumerate(descs):
+            f.create_dataset(f"images/im{i:02d}/descriptors", data=d)
+    return DescriptorRows.from_hdf5(path, [f"images/im{i:02d}/descriptors" for i in
+                                           range(len(descs))])  # fmt: skip
+
+
+def _mapped_rss_kb(path) -> int:
+    """Resident kB of this process's mappings of ``path`` (/proc/self/smaps)."""
+    total, inside = 0, False
+    with open("/proc/self/smaps") as f:
+        lines = f.readlines()
+    for line in lines:
+        head = line.split()
+        if head and "-" in head[0] and len(head) >= 5:  # a mapping's header line
+            inside = line.rstrip().endswith(str(path))
+        elif inside and line.startswith("Rss:"):
+            total += int(line.split()[1])
+    return total
+
+
+def _noisy_queries(rng, descs, m=150, sigma=0.03):
+    out = []
+    for d in descs:
+        q = d[rng.choice(len(d), m, replace=False)]
+        q = q + sigma * np.abs(rng.normal(size=q.shape)).astype(np.float32)
+        out.append((q / np.linalg.norm(q, axis=1, keepdims=True)).astype(np.float32))
+    return out
+
+
+def test_rerank_gives_exact_votes_when_the_candidates_hold_the_neighbours(rng, tmp_path):
+    from dataclasses import replace
+
+    descs = _views(rng, n_images=12, per_image=300)
+    names = [f"im{i:02d}" for i in range(len(descs))]
+    exact = VoteIndex.build(descs, names, IndexConfig(k_votes=5))
+    cfg = IndexConfig(kind="ivf_sq8", k_votes=5, ivf_nlist=8, ivf_nprobe=8, rerank=8)
+    sq8 = VoteIndex.build(descs, names, cfg)
+    sq8.floats = _on_disk(tmp_path / "f.h5", descs)
+    queries = _noisy_queries(rng, descs)
+    Q = np.concatenate(queries)
+    # ground truth: exact search's 5 nearest are among the codes' 40 candidates (20 miss
+    # 0.06 % of them here, 10 miss 8 %)
+    _, Ie = exact.search(Q, 5)
+    _, Ic = sq8._index.search(Q, 40)
+    assert all(set(e) <= set(c) for e, c in zip(Ie.tolist(), Ic.tolist(), strict=True))
+    _, Ir = sq8.search(Q, 5)
+    np.testing.assert_array_equal(np.sort(Ir, 1), np.sort(Ie, 1))
+    for q in queries:
+        np.testing.assert_array_equal(sq8.votes(q), exact.votes(q))
+    # the codes' own order loses some of those neighbours (what re-ranking is for)
+    sq8.cfg = replace(cfg, rerank=0)
+    _, I0 = sq8.search(Q, 5)
+    assert np.mean(np.sort(I0, 1) == np.sort(Ie, 1)) < 0.99
+
+
+def test_rerank_reads_only_the_candidates_rows_and_keeps_none(rng, tmp_path):
+    descs = _views(rng, n_images=12, per_image=300)
+    names = [f"im{i:02d}" for i in range(len(descs))]
+    sq8 = VoteIndex.build(descs, names, IndexConfig(kind="ivf_sq8", k_votes=5, rerank=4))
+    rows = sq8.floats = _on_disk(tmp_path / "f.h5", descs)
+    q = _noisy_queries(rng, descs[3:4], m=40)[0]
+    top = sq8.query(q, top=1)[0][0]
+    assert top in (2, 3)  # its own image, or the one sharing half its points
+    assert 0 < rows.rows_read <= 40 * 20 < len(rows) / 5  # the candidates, not the base
+    assert np.array_equal(rows.take([5, 0, 3600, 5]), np.concatenate(descs)[[5, 0, 3600, 5]])
+    # the mapped file holds no resident page after a read: the floats are never in memory
+    assert rows._map is not None and _mapped_rss_kb(rows.path) == 0
+    rows.close()
+
+
+def test_rerank_without_its_floats_is_refused(rng):
+    descs = _views(rng, n_images=4, per_image=300)
+    sq8 = VoteIndex.build(descs, list("abcd"), IndexConfig(kind="ivf_sq8", rerank=2))
+    with pytest.raises(BadInput, match="index.rerank"):
+        sq8.query(descs[0][:10])
+
+
+def test_tie_aware_recall_counts_an_exact_tie_as_found():
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    from bench_retrieval import score, ties, wilson
+
+    votes = [np.array([3, 465, 465, 0]),  # exact tie of images 1 and 2 (strict: lowest id, 1)
+             np.array([0, 99, 2, 97]),  # near-tie
+             np.array([50, 10, 0, 0]),  # clear
+             np.array([40, 41, 0, 0])]  # near-tie
+    got = score(votes, [2, 3, 0, 1])
+    assert got["recall1_image"] == 0.5  # query 0 (the tie) and query 1 missed
+    assert got["recall1_image_tie_aware"] == 0.75  # the tie is found, the near-tie is not
+    assert [(m["query"], m["tie"], m["exact_votes"]) for m in got["misses"]] == [
+        (0, True, [465, 465]), (1, False, [99, 97])]  # fmt: skip
+    assert ties(votes) == {"exact_ties": 1, "near_ties": 2}
+    lo, hi = wilson(9, 10)
+    assert abs(lo - 0.596) < 1e-3 and abs(hi - 0.982) < 1e-3

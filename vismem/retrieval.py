@@ -23,13 +23,23 @@ confuses the near-identical descriptors of overlapping views and loses the voted
 image (bench_retrieval.py). It is built from a training sample and then fed the
 descriptors chunk by chunk (:meth:`VoteIndex.build_streaming`), and keeps no
 descriptor array.
+
+``rerank`` (a k-factor, as FAISS's ``IndexRefine.k_factor``) re-ranks a compressed
+kind's answer: the codes give k·rerank candidates a query descriptor, their exact
+distances are computed from the float descriptors, and the k nearest vote. FAISS's
+``IndexRefineFlat`` keeps those floats in memory (4.8 GiB at 10⁷, over the 2 GB
+budget that is the reason for the codes); here they stay on disk, in features.h5's
+own contiguous per-image arrays (:class:`DescriptorRows`), and only the candidates'
+rows are read, their pages released after each query.
 """
 
 from __future__ import annotations
 
+import mmap
 import os
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Literal
 
 import faiss
@@ -80,6 +90,15 @@ class IndexConfig:
         "with the base: 64 keeps exact search's voted image at 10⁵–10⁶, in half 128's time)",
         min=1,
     )
+    rerank: int = option(
+        0,
+        doc="ivf_sq8: re-rank k·rerank candidates of each query descriptor by their exact "
+        "distance, read from features.h5's float descriptors on disk (never all in memory), "
+        "then keep the k nearest; 0 = off (the codes' order). 4 keeps exact search's voted "
+        "image at 10⁷ (bench_retrieval.py); needs features.h5 beside index.h5",
+        min=0,
+        max=64,
+    )
     threads: int = option(
         0, doc="FAISS threads for search; 0 = every core (hnsw builds on one, reproducibly)", min=0
     )
@@ -91,6 +110,106 @@ COMPRESSED_KINDS = ("ivf_sq8",)
 #: below this many descriptors every kind searches exactly (an approximate structure would
 #: have too few points to train on)
 EXACT_BELOW = 1000
+
+
+class DescriptorRows:
+    """A base's float descriptors left on disk, in contiguous uncompressed arrays (one
+    segment an image, as features.h5 stores them), read row by row.
+
+    :meth:`take` maps the file, copies out only the rows asked for and releases their pages
+    (``MADV_DONTNEED``), so the resident set holds at most a block of them, never the floats;
+    ``rows_read`` counts the rows read so far.
+    """
+
+    #: rows read between two releases of the mapped pages (bounds the resident set a query
+    #: adds: ~70 MB)
+    block_rows = 1024
+
+    def __init__(self, path: Path, offsets, counts, dim: int):
+        self.path = Path(path)
+        self.dim = int(dim)
+        self.row_bytes = 4 * self.dim
+        self.offsets = np.asarray(offsets, np.int64)
+        #: global row of each segment's first row
+        self.starts = np.concatenate([[0], np.cumsum(np.asarray(counts, np.int64))])
+        self.rows_read = 0
+        self._file = None
+        self._map = None
+
+    def __len__(self) -> int:
+        return int(self.starts[-1])
+
+    @classmethod
+    def from_hdf5(cls, path: Path, datasets: list[str]) -> DescriptorRows:
+        """The rows of ``datasets`` (each an (n, D) float32 array of ``path``), end to end."""
+        import h5py
+
+        offsets, counts, dims = [], [], set()
+        with h5py.File(path, "r") as f:
+            for name in datasets:
+                ds = f[name]
+                n = ds.shape[0] if ds.ndim == 2 else -1
+                if n and (ds.ndim != 2 or ds.dtype != np.dtype("<f4") or ds.chunks is not None):
+                    raise BadInput(
+                        f"{path}: {name} is not a contiguous, uncompressed (n, D) float32 "
+                        "array, so its rows cannot be read in place for index.rerank: remake "
+                        "the features with this vismem (vismem build-graph), or set "
+                        "index.rerank to 0."
+                    )
+                off = ds.id.get_offset() if n else None
+                if n and off is None:
+                    raise BadInput(f"{path}: {name} has no data on disk (index.rerank).")
+                offsets.append(off or 0)
+                counts.append(n)
+                if n:
+                    dims.add(ds.shape[1])
+        if len(dims) > 1:
+            raise BadInput(f"{path}: descriptors of different sizes {sorted(dims)}.")
+        return cls(path, offsets, counts, dims.pop() if dims else 128)
+
+    def _open(self) -> mmap.mmap:
+        if self._map is None:
+            self._file = open(self.path, "rb")  # noqa: SIM115 (kept open with the map)
+            self._map = mmap.mmap(self._file.fileno(), 0, access=mmap.ACCESS_READ)
+            # candidates are scattered: no read-around of neighbouring pages on a cold cache
+            self._map.madvise(mmap.MADV_RANDOM)
+        return self._map
+
+    def take(self, rows: np.ndarray) -> np.ndarray:
+        """(len(rows), D) float32: the descriptors of these global rows."""
+        rows = np.asarray(rows, np.int64).ravel()
+        if rows.size and (rows.min() < 0 or rows.max() >= len(self)):
+            raise IndexError("descriptor row out of range")
+        uniq, back = np.unique(rows, return_inverse=True)  # in file order, each row once
+        seg = np.searchsorted(self.starts, uniq, side="right") - 1
+        at = self.offsets[seg] + (uniq - self.starts[seg]) * self.row_bytes
+        mm = self._open()
+        # one byte-strided view of whole rows: rows start at any byte (HDF5 aligns nothing)
+        view = np.ndarray((len(mm) - self.row_bytes + 1,), np.dtype((np.void, self.row_bytes)),
+                          buffer=mm, strides=(1,))  # fmt: skip
+        got = np.empty(len(uniq), view.dtype)
+        # a block of rows at a time, its pages released after it: a fault maps the cached
+        # pages around it too (the kernel's fault-around, up to 64 kB a fault, whatever
+        # MADV_RANDOM says), so the mapped set grows by up to 68 kB a row until released
+        for s in range(0, len(uniq), self.block_rows):
+            got[s : s + self.block_rows] = view[at[s : s + self.block_rows]]
+            self._release()
+        del view
+        self.rows_read += len(uniq)
+        return got.view("<f4").reshape(-1, self.dim)[back].astype(np.float32, copy=False)
+
+    def _release(self) -> None:
+        """Drop the mapped pages from the resident set (the OS page cache may keep them): what
+        a query touched is not held after it. The whole mapping, not the rows' span: a fault
+        also maps the cached pages around it (the kernel's fault-around), and the walk over
+        unmapped page tables costs next to nothing."""
+        self._map.madvise(mmap.MADV_DONTNEED)
+
+    def close(self) -> None:
+        if self._map is not None:
+            self._map.close()
+            self._file.close()
+            self._map = self._file = None
 
 
 def set_threads(n: int) -> None:
@@ -111,6 +230,8 @@ class VoteIndex:
     names: list[str]
     cfg: IndexConfig
     _index: object = None
+    #: the float descriptors on disk, for ``cfg.rerank`` of a compressed kind
+    floats: DescriptorRows | None = None
 
     @property
     def is_binary(self) -> bool:
@@ -275,8 +396,33 @@ class VoteIndex:
         if self._index is None:
             self._index = self._make_index()
         set_threads(self.cfg.threads)
-        D, I = self._index.search(Q, k)
-        return D, I
+        if not self.reranks:
+            return self._index.search(Q, k)
+        _, I = self._index.search(Q, k * self.cfg.rerank)
+        return self._rerank(Q, I, k)
+
+    @property
+    def reranks(self) -> bool:
+        """Whether a compressed kind's candidates are re-ranked by exact distance."""
+        return self.cfg.rerank > 0 and self.compressed
+
+    def _rerank(self, Q: np.ndarray, I: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+        """The k nearest of each query's candidates ``I`` by exact squared L2 distance."""
+        if self.floats is None:
+            raise BadInput(
+                "index.rerank re-ranks with the base's float descriptors, which this index "
+                "was not given: open it with its workspace's features.h5 beside it "
+                "(vismem index), or set index.rerank to 0."
+            )
+        if len(self.floats) != len(self) or self.floats.dim != Q.shape[1]:
+            raise BadInput("the float descriptors for index.rerank do not match the index.")
+        ok = I >= 0
+        D = np.full(I.shape, np.inf, np.float32)
+        X = self.floats.take(I[ok])
+        D[ok] = ((X - Q[np.nonzero(ok)[0]]) ** 2).sum(axis=1)
+        order = np.argsort(D, axis=1, kind="stable")[:, :k]
+        D, I = np.take_along_axis(D, order, 1), np.take_along_axis(I, order, 1)
+        return D, np.where(np.isfinite(D), I, -1)
 
     def votes(self, descriptors: np.ndarray, k: int | None = None) -> np.ndarray:
         """(n_images,) int64 votes of the query descriptors."""

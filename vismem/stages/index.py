@@ -31,7 +31,7 @@ from vismem.features import FeatureConfig, FeatureReader, descriptor_shape, extr
 from vismem.lock import locks_workspace
 from vismem.log import logger
 from vismem.options import from_mapping, to_plain
-from vismem.retrieval import COMPRESSED_KINDS, IndexConfig, VoteIndex
+from vismem.retrieval import COMPRESSED_KINDS, DescriptorRows, IndexConfig, VoteIndex
 from vismem.workspace import Workspace
 
 INDEX_SCHEMA = "vismem.index"
@@ -116,14 +116,36 @@ def _vote_index(features: Path, cfg: IndexConfig) -> tuple[VoteIndex, list[str],
 
 
 def open_index(path: Path) -> RetrievalIndex:
-    """Load ``index.h5`` (checks schema and version)."""
+    """Load ``index.h5`` (checks schema and version). A compressed index with
+    ``index.rerank`` reads its float descriptors from the features.h5 beside it, in place:
+    it must be the one the index was made from."""
     with open_artefact(path, INDEX_SCHEMA) as f:
         names = read_str_list(f, "names")
         plain = yaml.safe_load(str(f.attrs["config_yaml"])) or {}
         arrays = {k: f[k][()] for k in ("descriptors", "image_ids", "faiss_index") if k in f}
     fcfg = from_mapping(FeatureConfig, plain.get("features", {}), "features")
     icfg = from_mapping(IndexConfig, plain.get("index", {}), "index")
-    return RetrievalIndex(VoteIndex.from_arrays(arrays, names, icfg), fcfg)
+    votes = VoteIndex.from_arrays(arrays, names, icfg)
+    if votes.reranks:
+        votes.floats = _float_rows(Path(path), votes)
+    return RetrievalIndex(votes, fcfg)
+
+
+def _float_rows(path: Path, votes: VoteIndex) -> DescriptorRows:
+    """features.h5's descriptors, in the index's row order, for re-ranking (nothing read)."""
+    features = Workspace(path.parent).features
+    if not features.is_file():
+        raise BadInput(
+            f"{path} re-ranks with the float descriptors of {features} (index.rerank "
+            f"{votes.cfg.rerank}), which does not exist: put the features.h5 it was made from "
+            "beside it, or rebuild the index with index.rerank 0."
+        )
+    check_inputs(path, INDEX_SCHEMA, {"features": features})
+    rows = DescriptorRows.from_hdf5(features, [f"images/{n}/descriptors" for n in votes.names])
+    counts = np.bincount(votes.image_ids, minlength=len(votes.names))
+    if not np.array_equal(np.diff(rows.starts), counts):
+        raise BadInput(f"{features} does not hold the descriptors {path} indexes.")
+    return rows
 
 
 def query(workspace: Path, images: list[Path], *, top: int = 5) -> list[dict]:
