@@ -94,8 +94,8 @@ class IndexConfig:
         0,
         doc="ivf_sq8: re-rank k·rerank candidates of each query descriptor by their exact "
         "distance, read from features.h5's float descriptors on disk (never all in memory), "
-        "then keep the k nearest; 0 = off (the codes' order). 4 keeps exact search's voted "
-        "image at 10⁷ (bench_retrieval.py); needs features.h5 beside index.h5",
+        "then keep the k nearest; 0 = off (the codes' order). Needs the features.h5 it was "
+        "made from beside index.h5; figures at 10⁷ in docs/BENCHMARKS-retrieval-1e7.md",
         min=0,
         max=64,
     )
