@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 
 import h5py
@@ -194,3 +195,106 @@ def test_every_option_has_a_doc_line():
     for name in SECTIONS:
         for key, _default, _unit, doc in describe(section_class(name), f"{name}."):
             assert doc.strip(), f"{key} has no doc line"
+
+
+#: writes features.h5 (40 images of 150 KB) over and over in one process, under a file-size
+#: limit falling in its superblock, mid-dataset, and in the metadata HDF5 writes on closing
+_FULL_DISK_CHILD = r"""
+import json, os, resource, signal, sys
+from pathlib import Path
+import h5py, numpy as np
+from vismem.artefacts import write_artefact, write_str_list
+signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # as the CLI does: the write fails with EFBIG
+path = Path(sys.argv[1]) / "features.h5"
+names = [f"im{i:03d}" for i in range(40)]
+
+def write(check):
+    with write_artefact(path, "vismem.features", config_yaml="k: 1\n", overwrite=True) as f:
+        write_str_list(f, "names", names)
+        images = f.create_group("images")
+        for i, name in enumerate(names):
+            g = images.create_group(name)
+            g.attrs["width"] = 640 + i
+            X = g.create_dataset("descriptors", (300, 128), np.float32)
+            for a in range(0, 300, 100):  # in blocks, as the index stage writes
+                X[a : a + 100] = i + a
+            g.create_dataset("uv", data=np.full((300, 2), i, np.float32))
+            if check:
+                f.check_written()
+
+write(True)
+size = path.stat().st_size
+before = path.read_bytes()
+out = []
+for limit in (0, 600, 4096, 100_000, size // 2, size - 5000, size - 1):
+    for check in (True, False):
+        resource.setrlimit(resource.RLIMIT_FSIZE, (limit, resource.RLIM_INFINITY))
+        try:
+            write(check)
+            outcome = "written"
+        except OSError as e:
+            outcome = [e.errno, e.filename]
+        resource.setrlimit(resource.RLIMIT_FSIZE, (resource.RLIM_INFINITY,) * 2)
+        out.append([limit, check, outcome, sorted(os.listdir(path.parent)),
+                    path.read_bytes() == before])
+write(False)  # HDF5 is still sound: the next artefact is written and reads back
+with h5py.File(path) as f:
+    ok = all(float(f["images"][n]["descriptors"][250, 0]) == i + 200 for i, n in enumerate(names))
+print(json.dumps({"size": size, "runs": out, "ok": ok}))
+"""
+
+
+def test_full_disk_at_any_point_of_a_written_artefact(tmp_path):
+    """HDF5 writes the temporary file as it goes: a file-size limit anywhere (the superblock,
+    mid-dataset, the metadata flushed on closing) is an ordinary OSError naming the
+    artefact, raised by check_written or at the end of the block, never a segmentation fault
+    or an "Exception ignored"; the old artefact stays byte for byte, no temporary is left."""
+    import errno
+    import json
+    import subprocess
+    import sys
+
+    proc = subprocess.run([sys.executable, "-c", _FULL_DISK_CHILD, str(tmp_path)],
+                          capture_output=True, text=True, timeout=120)  # fmt: skip
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "Exception ignored" not in proc.stderr and "Traceback" not in proc.stderr
+    res = json.loads(proc.stdout)
+    assert res["size"] > 40 * 300 * 128 * 4 and res["ok"]
+    for limit, check, outcome, files, unchanged in res["runs"]:
+        where = f"limit {limit}, check_written {check}"
+        assert outcome == [errno.EFBIG, str(tmp_path / "features.h5")], where
+        assert files == ["features.h5"] and unchanged, where
+
+
+def test_ctrl_c_inside_an_hdf5_write_is_raised_after_it(tmp_path, monkeypatch):
+    """A KeyboardInterrupt arriving while HDF5 is inside its write into the temporary file
+    (mid-block, or in the metadata written on closing, where HDF5 turned it into a
+    RuntimeError) unwinds as a KeyboardInterrupt, once HDF5 has returned: no temporary is
+    left and the old artefact stays."""
+    import vismem.artefacts as artefacts
+
+    path = tmp_path / "base.h5"
+    calls = [0, 0]  # writes so far, the write that is interrupted
+    pwrite = os.pwrite
+
+    def interrupted(fd, data, offset):
+        calls[0] += 1
+        if calls[0] == calls[1]:
+            raise KeyboardInterrupt
+        return pwrite(fd, data, offset)
+
+    def write():
+        calls[0] = 0
+        with write_artefact(path, "vismem.base", overwrite=True) as f:
+            for i in range(20):
+                f.create_group(f"g{i}").create_dataset("d", data=np.arange(20_000.0) + i)
+
+    monkeypatch.setattr(artefacts.os, "pwrite", interrupted)
+    write()
+    total, before = calls[0], path.read_bytes()
+    for calls[1] in (1, total // 2, total - 1, total):
+        with pytest.raises(KeyboardInterrupt):
+            write()
+        assert calls[0] == total + 1  # the interrupted write redone, raised once HDF5 is done
+        assert [p.name for p in tmp_path.iterdir()] == ["base.h5"]
+        assert path.read_bytes() == before

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import contextlib
 import datetime as _dt
+import functools
 import hashlib
 import json
 import os
@@ -25,7 +26,7 @@ import h5py
 import numpy as np
 
 from vismem import __version__, killpoints
-from vismem.errors import ArtefactError, BadInput, StaleArtefact
+from vismem.errors import ArtefactError, BadInput, StaleArtefact, VismemError
 from vismem.options import shown
 
 #: schema name → (current version, the command that writes it)
@@ -126,6 +127,151 @@ def _first_line(exc: BaseException) -> str:
     return (text[0] if text else "")[:200]
 
 
+def _uninterrupted(method):
+    """Run a callback of HDF5's into Python to its end even when Ctrl-C or SIGTERM arrives
+    in it: an exception out of a callback fails HDF5's operation (in a close, its error
+    replaced the interrupt), so it is recorded and the callback redone from where it
+    started (each is idempotent from its offset); :meth:`_TemporaryFile.check` raises it
+    once HDF5 has returned."""
+
+    @functools.wraps(method)
+    def run(self, *args):
+        start = self.pos
+        while True:
+            try:
+                return method(self, *args)
+            except Exception:
+                raise
+            except BaseException as e:  # KeyboardInterrupt, vismem's Terminated
+                self.interrupt = self.interrupt or e
+                self.pos = start
+
+    return run
+
+
+class _TemporaryFile:
+    """The temporary file as HDF5 sees it, through h5py's ``fileobj`` driver: a write that
+    fails (a full disk, a file-size limit) is recorded and never reaches HDF5.
+
+    HDF5 writes its metadata lazily, from its caches, at moments Python does not see (an
+    object being freed, the file closing); a write failing there leaves an object that can
+    neither be flushed nor closed, and the interpreter's teardown, flushing it again, ended in
+    a segmentation fault (h5py issues 914, 1775, 2160; reproduced here with a file-size
+    limit). Here HDF5 only ever sees writes that succeed: after the first failure, writes of
+    metadata size are kept in memory (so that what HDF5 reads back is what it wrote: the
+    file stays consistent to it until it closes) and larger ones, raw data, are dropped. The
+    recorded error is raised by :meth:`check`, between HDF5 calls, where it is an ordinary
+    ``OSError``.
+    """
+
+    #: writes up to this size are kept after a failure: HDF5's metadata (its accumulator
+    #: gathers metadata into blocks of at most 1 MiB); raw data of a doomed file is dropped
+    KEEP_BELOW = 1 << 20
+
+    def __init__(self, tmp: Path, artefact: Path):
+        self.artefact = artefact
+        self.fd = os.open(tmp, os.O_RDWR | os.O_CREAT | os.O_TRUNC, 0o644)
+        self.pos = 0
+        self.size = 0
+        self.error: OSError | None = None
+        self.interrupt: BaseException | None = None
+        self._kept: list[tuple[int, bytes]] = []  # (offset, bytes) written after the failure
+
+    # -- the file-like interface h5py's fileobj driver calls (seek, tell, read, write,
+    # truncate, flush); none of them raises
+    @_uninterrupted
+    def seek(self, offset: int, whence: int = os.SEEK_SET) -> int:
+        base = {os.SEEK_SET: 0, os.SEEK_CUR: self.pos, os.SEEK_END: self.size}[whence]
+        self.pos = base + offset
+        return self.pos
+
+    @_uninterrupted
+    def tell(self) -> int:
+        return self.pos
+
+    @_uninterrupted
+    def write(self, data) -> int:
+        view = memoryview(data).cast("B")
+        n = len(view)
+        if self.error is None:
+            done = 0
+            try:
+                while done < n:  # a write cut short by the limit fails on its next call
+                    done += os.pwrite(self.fd, view[done:], self.pos + done)
+            except OSError as e:
+                self.error = e
+        if self.error is not None and n <= self.KEEP_BELOW:
+            self._kept.append((self.pos, bytes(view)))
+        self.pos += n
+        self.size = max(self.size, self.pos)
+        return n
+
+    @_uninterrupted
+    def read(self, n: int) -> bytes:
+        try:
+            out = bytearray(os.pread(self.fd, n, self.pos))
+        except OSError as e:
+            self.error = self.error or e
+            out = bytearray()
+        out.extend(bytes(n - len(out)))  # past the end (or dropped): zeros, as HDF5 expects
+        for at, blob in self._kept:  # in order: a later write wins
+            lo, hi = max(at, self.pos), min(at + len(blob), self.pos + n)
+            if lo < hi:
+                out[lo - self.pos : hi - self.pos] = blob[lo - at : hi - at]
+        self.pos += n
+        return bytes(out)
+
+    @_uninterrupted
+    def truncate(self, size: int | None = None) -> int:
+        size = self.pos if size is None else size
+        if self.error is None:
+            try:
+                os.ftruncate(self.fd, size)
+            except OSError as e:
+                self.error = e
+        self.size = size
+        return size
+
+    def flush(self) -> None:
+        """HDF5's flush: the bytes are in the OS already; :meth:`sync` makes them durable."""
+
+    # -- vismem's side
+    def check(self) -> None:
+        """Raise the interrupt that arrived inside HDF5, or the failed write's error, naming
+        the artefact, not its temporary file."""
+        if self.interrupt is not None:
+            raise self.interrupt
+        if self.error is not None:
+            e = self.error
+            raise OSError(e.errno, e.strerror, str(self.artefact)) from None
+
+    def sync(self) -> None:
+        if self.error is None:
+            try:
+                os.fsync(self.fd)
+            except OSError as e:  # a delayed allocation failing (NFS, a quota)
+                self.error = e
+        self.check()
+
+    def close(self) -> None:
+        if self.fd >= 0:
+            os.close(self.fd)
+            self.fd = -1
+
+
+class ArtefactWriter(h5py.File):
+    """An artefact open for writing (what :func:`write_artefact` yields)."""
+
+    vismem_tmp: _TemporaryFile
+
+    def check_written(self) -> None:
+        """Raise now what a write met inside HDF5: Ctrl-C or SIGTERM, or a full disk or a
+        file-size limit (an ordinary ``OSError`` naming the artefact); without it, that is
+        raised when the ``with`` block ends. Writers of large artefacts call it as they go,
+        so that a full disk or an interrupt stops them early."""
+        self.vismem_tmp.check()
+
+
 @contextlib.contextmanager
 def write_artefact(
     path: Path,
@@ -134,11 +280,13 @@ def write_artefact(
     config_yaml: str = "",
     inputs: Mapping[str, Path] | None = None,
     overwrite: bool = False,
-) -> Iterator[h5py.File]:
+) -> Iterator[ArtefactWriter]:
     """Open a temporary HDF5 file to write ``schema`` into, then rename it to ``path``.
 
-    On any exception inside the ``with`` block (a full disk included) the temporary file is
-    closed and removed and ``path`` is left exactly as it was.
+    The file is written on disk as it is built (no copy of it is held in memory). On any
+    exception inside the ``with`` block, and on a write that failed (a full disk, a file-size
+    limit: an ``OSError`` naming ``path``), the temporary file is closed and removed and
+    ``path`` is left exactly as it was.
     """
     if schema not in SCHEMAS:
         raise ValueError(f"unknown schema {schema}")
@@ -147,13 +295,11 @@ def write_artefact(
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     input_hashes = {name: file_sha256(Path(p)) for name, p in (inputs or {}).items()}
-    f = None
+    raw = f = None
     try:
-        # built in memory and written out in one go: HDF5 writes a file on disk lazily, from
-        # its caches, at moments Python does not see (objects being freed), so a full disk
-        # there cannot be caught and ended in a segmentation fault; a plain write of the
-        # finished image fails with an ordinary OSError instead
-        f = h5py.File(tmp.name, "w", driver="core", backing_store=False)
+        raw = _TemporaryFile(tmp, path)
+        f = ArtefactWriter(raw, "w")
+        f.vismem_tmp = raw
         f.attrs["schema"] = schema
         f.attrs["schema_version"] = SCHEMAS[schema][0]
         f.attrs["vismem_version"] = __version__
@@ -163,26 +309,24 @@ def write_artefact(
         f.attrs["inputs_sha256"] = json.dumps(input_hashes, sort_keys=True)
         f.attrs["command"] = command_line
         yield f
-        f.flush()
-        image = f.id.get_file_image()
         done, f = f, None
-        done.close()
-        try:
-            with open(tmp, "wb") as fh:
-                fh.write(image)
-                fh.flush()
-                os.fsync(fh.fileno())
-        except OSError as e:  # name the artefact, not its temporary file
-            raise OSError(e.errno, e.strerror, str(path)) from None
-        del image
+        done.close()  # HDF5 writes its cached metadata here
+        raw.sync()
+        raw.close()
         killpoints.reached("before-rename")
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as e:
         if f is not None:
             with contextlib.suppress(Exception):
                 f.close()
+        if raw is not None:
+            raw.close()
         with contextlib.suppress(OSError):
             tmp.unlink()
+        if raw is not None and isinstance(e, Exception) and not isinstance(e, VismemError):
+            # what failed after the disk did (HDF5 reading back a dropped block) is a
+            # consequence: the full disk (or the interrupt) is the cause
+            raw.check()
         raise
 
 

@@ -660,9 +660,8 @@ def run(
         raise
 
     with executor:
-        # 1. features, written as they come back (no Python list of them; but write_artefact
-        # composes the file in memory, so its peak is about twice the file: the bound on
-        # scale measured at 6400 images, docs/BENCHMARKS.md)
+        # 1. features, written to disk as they come back: neither a Python list of them nor
+        # the file is held in memory (write_artefact writes its temporary file as it goes)
         fyaml = config.to_yaml(["features"])
         if not overwrite and _features_current(ws.features, base_sha, fyaml):
             logger.info("%s is up to date: reused", ws.features)
@@ -686,6 +685,7 @@ def run(
                                 name,
                             )
                         write_image_features(images, name, ft, config.features)
+                        f.check_written()  # a full disk stops the extraction now, not at the end
                         b.update()
             finally:
                 b.close()
