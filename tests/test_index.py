@@ -89,6 +89,16 @@ def test_index_artefact_holds_every_descriptor(paper_ws):
     q = feats[names[7]].descriptors[:300]
     assert index.votes.query(q) == direct.query(q)
     assert index.votes.query(q)[0][0] == 7
+    # the stage copies the descriptors into index.h5 image by image (never all in memory):
+    # what it stores is what the index built in memory gives, dtype and bytes
+    import h5py
+
+    with h5py.File(paper_ws / "index.h5") as f:
+        stored = {k: f[k][()] for k in f if k != "names"}
+    expected = direct.to_arrays()
+    assert stored.keys() == expected.keys() == {"descriptors", "image_ids"}
+    for k, v in expected.items():
+        assert stored[k].dtype == v.dtype and stored[k].tobytes() == v.tobytes(), k
 
 
 def test_cli_query_is_read_only_and_json(tmp_path, paper_ws):

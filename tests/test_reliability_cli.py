@@ -293,6 +293,10 @@ CASES = [
     # --- a full disk (a file-size limit: every write past it fails with EFBIG) --------------
     Case("disk full: index", ("index", "-w", "{ws}", "--overwrite"), 2,
          ("index.h5", "file-size limit"), run={"fsize": 1 << 20}),
+    # 1 MiB falls inside the descriptors of the second image written to features.h5, a
+    # dataset written to disk as it comes (index.h5's 1 MiB: inside its one descriptor array)
+    Case("disk full: build-graph (features)", ("build-graph", "-w", "{ws}", "--overwrite"), 2,
+         ("features.h5", "file-size limit"), run={"fsize": 1 << 20}),
     Case("disk full: plan-path", ("plan-path", "-w", "{ws}", "-c", CFG, "--overwrite"), 2,
          ("paths/paper.h5", "file-size limit"), run={"fsize": 64 << 10}),
     Case("disk full: capture-base (simulated)", ("capture-base", "-w", "{new}", "-c", CFG), 2,

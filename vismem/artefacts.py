@@ -114,6 +114,8 @@ class ArtefactFile(h5py.File):
 
     def __exit__(self, exc_type, exc, tb):
         super().__exit__(exc_type, exc, tb)
+        if isinstance(exc, OSError) and exc.filename not in (None, str(self.vismem_path)):
+            return False  # another file's (the artefact written meanwhile hit a full disk)
         if exc_type is not None and issubclass(exc_type, _READ_ERRORS):
             raise ArtefactError(
                 f"{self.vismem_path} is damaged: reading it failed ({type(exc).__name__}: "

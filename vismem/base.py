@@ -56,6 +56,7 @@ def write_base(f, base: ImageBase) -> None:
         g.create_dataset("K", data=np.asarray(base.K[name], dtype=np.float64))
         w, h = base.size(name)
         g.attrs["width"], g.attrs["height"] = w, h
+        f.check_written()  # a full disk stops the writing at this image
     if base.ground_truth_w_T_c:
         gt = f.create_group("ground_truth")
         gt.attrs["note"] = "simulator ground truth: for evaluation only, never for control"

@@ -460,7 +460,7 @@ class VoteIndex:
         serialised FAISS structure for approximate indexes (exact ones are rebuilt on load,
         which is as fast as reading)."""
         out = {"descriptors": self.descriptors, "image_ids": self.image_ids}
-        if self.cfg.kind != "exact" and len(self) >= EXACT_BELOW:
+        if not self.exact:
             ser = faiss.serialize_index_binary if self.is_binary else faiss.serialize_index
             out["faiss_index"] = np.asarray(ser(self._index), np.uint8)
         return out
@@ -508,4 +508,10 @@ class VoteIndex:
     @property
     def exact(self) -> bool:
         """Whether queries search every descriptor (kind exact, or too few to approximate)."""
-        return self.cfg.kind == "exact" or len(self) < EXACT_BELOW
+        return self.searches_exactly(self.cfg, len(self))
+
+    @staticmethod
+    def searches_exactly(cfg: IndexConfig, n: int) -> bool:
+        """Whether an index of ``n`` descriptors searches every one: it then stores the
+        descriptors and their image ids alone (:meth:`to_arrays`), no FAISS structure."""
+        return cfg.kind == "exact" or n < EXACT_BELOW

@@ -63,56 +63,79 @@ def run(config, workspace: Path, *, overwrite: bool = False) -> Path:
     check_writable(ws.index, overwrite)
     check_inputs(ws.features, "vismem.features", {"base": ws.base})
     cfg: IndexConfig = config.index
-    index, names, fcfg = _vote_index(ws.features, cfg)
-    config_yaml = yaml.safe_dump(
-        {"features": to_plain(fcfg), "index": to_plain(cfg)},
-        sort_keys=False,
-        default_flow_style=None,
-    )
-    with write_artefact(
-        ws.index,
-        INDEX_SCHEMA,
-        config_yaml=config_yaml,
-        inputs={"features": ws.features},
-        overwrite=overwrite,
-    ) as f:
-        write_str_list(f, "names", names)
-        f.attrs["kind"] = cfg.kind
-        f.attrs["descriptor_kind"] = fcfg.kind
-        f.attrs["metric"] = "hamming" if index.is_binary else "l2"
-        f.attrs["vote_rule"] = (
-            f"each query descriptor votes for the images of its {cfg.k_votes} nearest base "
-            + ("descriptors, once per image" if cfg.one_vote_per_image else "descriptors")
-            + "; most votes first, ties by name"
+    with FeatureReader(ws.features) as reader:
+        names, fcfg = reader.names, reader.cfg
+        d, dtype = descriptor_shape(fcfg)
+        binary = dtype == np.uint8
+        counts = [reader.count(n) for n in names]
+        ids = np.repeat(np.arange(len(names), dtype=np.int32), counts)
+        # an exact index stores the descriptors alone (FAISS's flat copy is made on the first
+        # search): they go from features.h5 to index.h5 image by image, never all in memory
+        copied = VoteIndex.searches_exactly(cfg, len(ids)) and not (
+            binary and cfg.kind in COMPRESSED_KINDS  # refused by from_arrays, with the reason
         )
-        for key, arr in index.to_arrays().items():
-            f.create_dataset(key, data=arr)
-    logger.info("indexed %d descriptors of %d images into %s", len(index), len(names), ws.index)
+        index = None if copied else _vote_index(reader, names, ids, cfg, d, binary)
+        config_yaml = yaml.safe_dump(
+            {"features": to_plain(fcfg), "index": to_plain(cfg)},
+            sort_keys=False,
+            default_flow_style=None,
+        )
+        with write_artefact(
+            ws.index,
+            INDEX_SCHEMA,
+            config_yaml=config_yaml,
+            inputs={"features": ws.features},
+            overwrite=overwrite,
+        ) as f:
+            write_str_list(f, "names", names)
+            f.attrs["kind"] = cfg.kind
+            f.attrs["descriptor_kind"] = fcfg.kind
+            f.attrs["metric"] = "hamming" if binary else "l2"
+            f.attrs["vote_rule"] = (
+                f"each query descriptor votes for the images of its {cfg.k_votes} nearest base "
+                + ("descriptors, once per image" if cfg.one_vote_per_image else "descriptors")
+                + "; most votes first, ties by name"
+            )
+            if index is None:
+                X = f.create_dataset("descriptors", (len(ids), d), _dtype(binary))
+                _copy_descriptors(reader, names, X, after_each=f.check_written)
+                f.create_dataset("image_ids", data=ids)
+            else:
+                for key, arr in index.to_arrays().items():
+                    f.create_dataset(key, data=arr)
+    logger.info("indexed %d descriptors of %d images into %s", len(ids), len(names), ws.index)
     return ws.index
 
 
-def _vote_index(features: Path, cfg: IndexConfig) -> tuple[VoteIndex, list[str], FeatureConfig]:
+def _vote_index(reader, names, ids, cfg: IndexConfig, d: int, binary: bool) -> VoteIndex:
     """The vote index over every descriptor of ``features.h5``, read image by image: into one
     array (a base's descriptors are in memory once, not once per image and once together),
     or, for a compressed kind, straight into its codes (the float descriptors are never all
     in memory)."""
-    with FeatureReader(features) as reader:
-        names, fcfg = reader.names, reader.cfg
-        d, dtype = descriptor_shape(fcfg)
-        counts = [reader.count(n) for n in names]
-        ids = np.repeat(np.arange(len(names), dtype=np.int32), counts)
-        if cfg.kind in COMPRESSED_KINDS and dtype != np.uint8:
-            index = VoteIndex.build_streaming(
-                lambda: (reader.descriptors(n) for n in names), ids, names, cfg, d
-            )
-            return index, names, fcfg
-        X = np.empty((sum(counts), d), np.uint8 if dtype == np.uint8 else np.float32)
-        at = 0
-        for n, c in zip(names, counts, strict=True):
-            X[at : at + c] = reader.descriptors(n)
-            at += c
-    arrays = {"descriptors": X, "image_ids": ids}
-    return VoteIndex.from_arrays(arrays, names, cfg), names, fcfg
+    if cfg.kind in COMPRESSED_KINDS and not binary:
+        return VoteIndex.build_streaming(
+            lambda: (reader.descriptors(n) for n in names), ids, names, cfg, d
+        )
+    X = np.empty((len(ids), d), _dtype(binary))
+    _copy_descriptors(reader, names, X)
+    return VoteIndex.from_arrays({"descriptors": X, "image_ids": ids}, names, cfg)
+
+
+def _copy_descriptors(reader, names: list[str], out, after_each=None) -> None:
+    """Every image's descriptors, in order, into the rows of ``out`` (an array, or index.h5's
+    dataset), one image at a time."""
+    at = 0
+    for n in names:
+        block = reader.descriptors(n)
+        out[at : at + len(block)] = np.asarray(block, out.dtype)
+        at += len(block)
+        if after_each is not None:
+            after_each()
+
+
+def _dtype(binary: bool) -> type:
+    """What the index holds descriptors as: packed bits, or float32 for FAISS."""
+    return np.uint8 if binary else np.float32
 
 
 def open_index(path: Path) -> RetrievalIndex:
