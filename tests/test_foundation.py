@@ -298,3 +298,30 @@ def test_ctrl_c_inside_an_hdf5_write_is_raised_after_it(tmp_path, monkeypatch):
         assert calls[0] == total + 1  # the interrupted write redone, raised once HDF5 is done
         assert [p.name for p in tmp_path.iterdir()] == ["base.h5"]
         assert path.read_bytes() == before
+
+
+def test_temporary_file_after_a_failed_write_reads_back_what_hdf5_wrote(tmp_path):
+    """Once a write failed, HDF5 still reads back its metadata as it wrote it (kept in
+    memory), dropped raw data reads as zeros, the size is the one HDF5 expects, and the
+    failure is raised naming the artefact."""
+    import errno
+
+    from vismem.artefacts import _TemporaryFile
+
+    t = _TemporaryFile(tmp_path / ".a.h5.1.tmp", tmp_path / "a.h5")
+    t.seek(0)
+    t.write(b"abcdef")
+    t.error = OSError(errno.ENOSPC, "No space left on device")  # the disk is full from here
+    t.seek(2)
+    t.write(memoryview(b"XY"))
+    t.seek(8)
+    t.write(b"Z" * (t.KEEP_BELOW + 1))  # raw data: dropped
+    t.seek(3)
+    t.write(b"W")  # a later write wins where they overlap
+    t.seek(0)
+    assert t.read(10) == b"abXWef\0\0\0\0"
+    assert t.seek(0, os.SEEK_END) == t.tell() == 8 + t.KEEP_BELOW + 1
+    with pytest.raises(OSError) as e:
+        t.check()
+    assert e.value.errno == errno.ENOSPC and e.value.filename == str(tmp_path / "a.h5")
+    t.close()

@@ -166,8 +166,9 @@ class _TemporaryFile:
     ``OSError``.
     """
 
-    #: writes up to this size are kept after a failure: HDF5's metadata (its accumulator
-    #: gathers metadata into blocks of at most 1 MiB); raw data of a doomed file is dropped
+    #: writes up to this size are kept after a failure: HDF5's metadata, written entry by
+    #: entry (object headers, B-tree nodes, heaps: kilobytes; this driver has no metadata
+    #: accumulator nor sieve buffer); larger writes are raw data of a doomed file, dropped
     KEEP_BELOW = 1 << 20
 
     def __init__(self, tmp: Path, artefact: Path):
