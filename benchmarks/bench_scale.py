@@ -242,6 +242,21 @@ def edge_truth_counts(ws: Path, graph: Path) -> tuple[int, int]:
     return n_true, len(g.edge_i) - n_true
 
 
+def graph_timing(path: Path, prefix: str = "graph") -> dict:
+    """Where build-graph's time went, from the graph's own ``timing/``: the loop check and the
+    parent's share of the conflicting-observation check (seconds), and the pairs' matching
+    summed over the workers (CPU seconds)."""
+    import h5py
+
+    with h5py.File(path, "r") as f:
+        t = f["timing"]
+        return {
+            f"{prefix}_loops_s": float(t.attrs.get("seconds_loops", np.nan)),
+            f"{prefix}_conflicting_s": float(t.attrs.get("seconds_conflicting", np.nan)),
+            f"{prefix}_match_cpu_s": float(t["pair_seconds"][:].sum()),
+        }
+
+
 def tested_pairs(path: Path) -> set:
     from vismem.stages.build_graph import read_graph
 
@@ -350,7 +365,8 @@ def main() -> int:
             s = json.loads(out)
             row.update(graph_s=wall, graph_peak_mb=peak / 2**20, pairs=s["pairs_tested"],
                        edges=s["edges"], components=s["components"],
-                       pairs_rounds=s.get("pairs_rounds"))  # fmt: skip
+                       pairs_rounds=s.get("pairs_rounds"),
+                       **graph_timing(ws / "graph.h5"))  # fmt: skip
             cmd = VISMEM + ["index", "-w", str(ws), "-c", str(cfg_file), "--json", "-q"]
             try:
                 wall, peak, _ = run_measured(cmd, a.timeout)
@@ -398,6 +414,7 @@ def main() -> int:
                         except subprocess.TimeoutExpired:
                             row[f"{tag}_not_measured"] = f"more than {a.timeout:.0f} s"
                             continue
+                        row.update(graph_timing(other / "graph.h5", tag))
                         o_edges = variant_edges[tag] = graph_edges(other / "graph.h5")
                         o_strong = graph_edges(other / "graph.h5", STRONG)
                         o_true, o_false = edge_truth_counts(other, other / "graph.h5")
