@@ -225,3 +225,17 @@ def test_cli_rejects_a_bad_index_kind(tmp_path, paper_ws):
     assert r.exit_code == 2 and "index.kind" in r.stderr and "ivf_sq8" in r.stderr
     assert "Traceback" not in r.output
     assert {p.name: p.stat().st_mtime_ns for p in paper_ws.iterdir()} == before
+
+
+def test_loaded_exact_index_holds_the_descriptors_once(paper_ws):
+    """open_index reads an exact index's descriptors straight into FAISS's storage: the
+    array the index keeps is that storage (no second copy on the first search)."""
+    import faiss
+
+    votes = index_stage.open_index(paper_ws / "index.h5").votes
+    assert votes._index is not None and votes._index.ntotal == len(votes)
+    storage = faiss.rev_swig_ptr(votes._index.get_xb(), 1).__array_interface__["data"][0]
+    assert storage == votes.descriptors.__array_interface__["data"][0]
+    names, feats, _ = read_features(paper_ws / "features.h5")
+    every = np.concatenate([feats[n].descriptors for n in names]).astype(np.float32)
+    assert votes.descriptors.tobytes() == every.tobytes()

@@ -473,14 +473,7 @@ class VoteIndex:
         descriptors and their image ids (no ``faiss_index``)."""
         X = np.ascontiguousarray(arrays["descriptors"])
         ids = np.asarray(arrays["image_ids"], np.int32)
-        out = cls(X, ids, list(names), cfg)
-        if out.is_binary and cfg.kind in COMPRESSED_KINDS:
-            raise BadInput(
-                f"index.kind {cfg.kind} quantises float descriptors (sift, paper); these are "
-                "binary (orb): use exact, ivf or hnsw, which search them by Hamming distance."
-            )
-        if ids.size and int(ids.max()) >= len(names):
-            raise BadInput("the index's image ids do not match its image names.")
+        out = cls._checked(X, ids, names, cfg)
         blob = arrays.get("faiss_index")
         if blob is not None and np.asarray(blob).size:
             de = faiss.deserialize_index_binary if out.is_binary else faiss.deserialize_index
@@ -503,6 +496,48 @@ class VoteIndex:
         # an exact index's flat structure is made on the first search: the index stage
         # writes the descriptors alone, and copying them into FAISS (whose growing buffer
         # holds them up to twice more) tripled its peak memory for nothing
+        return out
+
+    @classmethod
+    def read_exact(
+        cls, descriptors, image_ids: np.ndarray, names: list[str], cfg: IndexConfig
+    ) -> VoteIndex:
+        """An exact index whose ``descriptors`` (index.h5's dataset) are read straight into
+        FAISS's flat storage, which ``descriptors`` then views: they are in memory once
+        (read into an array and added to FAISS on the first search, they were twice, and
+        thrice while FAISS's buffer grew)."""
+        ids = np.asarray(image_ids, np.int32)
+        n, d = descriptors.shape
+        if ids.shape[0] != n:
+            raise BadInput("the index's image ids do not match its descriptors.")
+        if descriptors.dtype == np.uint8:
+            index = faiss.IndexBinaryFlat(d * 8)
+            index.xb.resize(n * d)
+            storage = index.xb.data()
+        else:
+            index = faiss.IndexFlatL2(d)
+            index.codes.resize(n * d * 4)
+            storage = index.get_xb()
+        index.ntotal = n
+        if n:
+            X = faiss.rev_swig_ptr(storage, n * d).reshape(n, d)
+            descriptors.read_direct(X)
+        else:
+            X = np.zeros((0, d), np.uint8 if descriptors.dtype == np.uint8 else np.float32)
+        out = cls._checked(X, ids, names, cfg)
+        out._index = index  # holds the memory X views
+        return out
+
+    @classmethod
+    def _checked(cls, X: np.ndarray, ids: np.ndarray, names: list[str], cfg) -> VoteIndex:
+        out = cls(X, ids, list(names), cfg)
+        if out.is_binary and cfg.kind in COMPRESSED_KINDS:
+            raise BadInput(
+                f"index.kind {cfg.kind} quantises float descriptors (sift, paper); these are "
+                "binary (orb): use exact, ivf or hnsw, which search them by Hamming distance."
+            )
+        if ids.size and int(ids.max()) >= len(names):
+            raise BadInput("the index's image ids do not match its image names.")
         return out
 
     @property

@@ -145,10 +145,15 @@ def open_index(path: Path) -> RetrievalIndex:
     with open_artefact(path, INDEX_SCHEMA) as f:
         names = read_str_list(f, "names")
         plain = yaml.safe_load(str(f.attrs["config_yaml"])) or {}
-        arrays = {k: f[k][()] for k in ("descriptors", "image_ids", "faiss_index") if k in f}
-    fcfg = from_mapping(FeatureConfig, plain.get("features", {}), "features")
-    icfg = from_mapping(IndexConfig, plain.get("index", {}), "index")
-    votes = VoteIndex.from_arrays(arrays, names, icfg)
+        fcfg = from_mapping(FeatureConfig, plain.get("features", {}), "features")
+        icfg = from_mapping(IndexConfig, plain.get("index", {}), "index")
+        ids = f["image_ids"][()]
+        if "faiss_index" not in f and VoteIndex.searches_exactly(icfg, len(ids)):
+            # straight into FAISS's storage: the base's descriptors are in memory once
+            votes = VoteIndex.read_exact(f["descriptors"], ids, names, icfg)
+        else:
+            arrays = {k: f[k][()] for k in ("descriptors", "faiss_index") if k in f}
+            votes = VoteIndex.from_arrays({**arrays, "image_ids": ids}, names, icfg)
     if votes.reranks:
         votes.floats = _float_rows(Path(path), votes)
     return RetrievalIndex(votes, fcfg)
