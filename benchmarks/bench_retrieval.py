@@ -459,17 +459,7 @@ def bench_size(base: Base, queries, args, tmp: Path) -> list[dict]:
                     grown = max(grown, floats.peak_mb - before)
             row_extra = dict(extra)
             if factor:
-                # the floats' file read cold (its pages evicted from the OS cache before each
-                # query): the latency when the 4.8 GB are not in the page cache
-                cold = []
-                for q in queries[:5]:
-                    evict(floats.path)
-                    tq = time.perf_counter()
-                    search(np.ascontiguousarray(q, np.float32), K)
-                    cold.append((time.perf_counter() - tq) * 1e3)
-                row_extra.update(query_ms_cold=float(np.median(cold)), query_ms_cold_all=cold,
-                                 query_peak_rss_growth_mb=grown,
-                                 index_resident_mb=resident)  # fmt: skip
+                row_extra.update(query_peak_rss_growth_mb=grown, index_resident_mb=resident)
             tops = [top_image(Ia, ids, n_images) for Ia in Ia_all]
             Ia = np.concatenate(Ia_all)
             rows.append({
@@ -483,11 +473,25 @@ def bench_size(base: Base, queries, args, tmp: Path) -> list[dict]:
             })  # fmt: skip
             r = rows[-1]
             print(n, label, f"build {build_s:.1f} s", f"{r['query_ms']:.1f} ms",
-                  f"cold {r.get('query_ms_cold', float('nan')):.0f} ms",
                   f"recall@1 image {r['recall1_image']:.2f}"
                   f" (tie-aware {r['recall1_image_tie_aware']:.2f})",
                   f"descr {r['recall1_descriptor']:.3f}", f"resident {r['resident_mb']:.0f} MB",
                   f"misses {r['misses']}", flush=True)  # fmt: skip
+        # the floats' file read cold (its pages evicted from the OS cache before each query):
+        # the latency when the 4.8 GB are not in the page cache; after every warm pass, since
+        # an eviction would leave the next factor's "warm" pass cold
+        for r in (r for r in rows if r.get("index_resident_mb") is not None
+                  and "query_ms_cold" not in r):  # fmt: skip
+            vi.cfg = replace(vi.cfg, rerank=int(r["index"].split("rerank ")[1]))
+            index.nprobe = vi.cfg.ivf_nprobe
+            cold = []
+            for q in queries[:5]:
+                evict(floats.path)
+                tq = time.perf_counter()
+                search(np.ascontiguousarray(q, np.float32), K)
+                cold.append((time.perf_counter() - tq) * 1e3)
+            r.update(query_ms_cold=float(np.median(cold)), query_ms_cold_all=cold)
+            print(n, r["index"], f"cold {r['query_ms_cold']:.0f} ms", flush=True)
         if floats is not None:
             floats.close()
             vi.floats = None
