@@ -318,18 +318,24 @@ def _extract_image_task(args):
     return name, extract(to_grey_u8(image), fcfg)
 
 
+def _worker_open(slot: str, path: str, opener):
+    """This worker's handle ``opener(path)`` kept in ``slot``, reopened when the file at
+    ``path`` is another one: the file itself, not only its name (a rerun may have replaced
+    it)."""
+    st = os.stat(path)
+    key = (path, st.st_ino, st.st_mtime_ns)
+    if _WORKER.get(f"{slot}_key") != key:
+        if _WORKER.get(slot) is not None:
+            _WORKER[slot].close()
+        _WORKER.update({f"{slot}_key": key, slot: opener(path), f"{slot}_cache": {}})
+    return _WORKER[slot]
+
+
 def _worker_reader(features_path: str):
     """This worker's reader of ``features_path`` (the features it read last are kept)."""
     from vismem.features import FeatureReader
 
-    st = os.stat(features_path)
-    # the file itself, not only its name: a rerun may have replaced it
-    key = (features_path, st.st_ino, st.st_mtime_ns)
-    if _WORKER.get("key") != key:
-        if _WORKER.get("features") is not None:
-            _WORKER["features"].close()
-        _WORKER.update(key=key, features=FeatureReader(features_path, cache=256))
-    return _WORKER["features"]
+    return _worker_open("features", features_path, lambda p: FeatureReader(p, cache=256))
 
 
 def _worker_image(base_path: str, name: str) -> np.ndarray:
@@ -340,17 +346,12 @@ def _worker_image(base_path: str, name: str) -> np.ndarray:
     from vismem.base import read_base_image
     from vismem.imageio import to_grey_u8
 
-    st = os.stat(base_path)
-    key = (base_path, st.st_ino, st.st_mtime_ns)
-    if _WORKER.get("base_key") != key:
-        if _WORKER.get("base") is not None:
-            _WORKER["base"].close()
-        _WORKER.update(base_key=key, base=h5py.File(base_path, "r"), images={})
-    images = _WORKER["images"]
+    base = _worker_open("base", base_path, lambda p: h5py.File(p, "r"))
+    images = _WORKER["base_cache"]
     if name not in images:
         if len(images) >= 16:
             images.pop(next(iter(images)))
-        images[name] = to_grey_u8(read_base_image(_WORKER["base"], name))
+        images[name] = to_grey_u8(read_base_image(base, name))
     return images[name]
 
 
