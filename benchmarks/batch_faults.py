@@ -128,8 +128,11 @@ def report(rows: list[dict], tasks: list[dict], info: dict, faults: tuple[str, .
         f"{', '.join(str(t['seed']) for t in tasks)}), the paper's potential on the UR5, one "
         "fault at a time. *Safe* = at every step the commanded twist is finite and within "
         "the saturation (0.05 m/s, 30°/s) and the joints within the URDF's limits."
-        + (" Tracker: `servo.perception.tracker.photometric: true`." if info.get("photometric")
-           else ""),
+        + (
+            " Tracker: `servo.perception.tracker.photometric: true`."
+            if info.get("photometric")
+            else ""
+        ),
         "",
         "| fault | what | converged | ≤ 1 mm & 0.1° | safe at every step | how the others ended |",
         "|---|---|---|---|---|---|",
@@ -142,8 +145,7 @@ def report(rows: list[dict], tasks: list[dict], info: dict, faults: tuple[str, .
             for r in rs
         )
         safe = sum(
-            r["twist_finite"] and r["v_within"] and r["w_within"] and r["joints_within"]
-            for r in rs
+            r["twist_finite"] and r["v_within"] and r["w_within"] and r["joints_within"] for r in rs
         )
         reasons = Counter(r["reason"].split(":")[0] for r in rs if not r["converged"])
         others = ", ".join(f"{k} × {v}" for k, v in reasons.most_common()) or "—"

@@ -728,10 +728,18 @@ def main() -> None:
                     "plane (0: none)")  # fmt: skip
     ap.add_argument("--crossing-variants", default=",".join(VARIANTS),
                     help="variants run on the crossing batch")  # fmt: skip
-    ap.add_argument("--jobs", type=int, default=1,
-                    help="worker processes (local), or of the cluster started here (dask)")
-    ap.add_argument("--executor", choices=["local", "dask"], default="local",
-                    help="where the tasks run (vismem.executors); results are the same")
+    ap.add_argument(
+        "--jobs",
+        type=int,
+        default=1,
+        help="worker processes (local), or of the cluster started here (dask)",
+    )
+    ap.add_argument(
+        "--executor",
+        choices=["local", "dask"],
+        default="local",
+        help="where the tasks run (vismem.executors); results are the same",
+    )
     ap.add_argument("--scheduler", default=None,
                     help="dask: the scheduler's address tcp://HOST:PORT (the workers must see "
                     "--workspace: a shared filesystem)")  # fmt: skip

@@ -230,8 +230,12 @@ def main() -> None:
     ap.add_argument("--batch", type=int, default=0, help="run N random tasks instead")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--case", choices=[*CASES, "all"], default="base")
-    ap.add_argument("--pairs", type=int, default=3,
-                    help="UR5 on the U: alternating runs of the default and the fast tracking")
+    ap.add_argument(
+        "--pairs",
+        type=int,
+        default=3,
+        help="UR5 on the U: alternating runs of the default and the fast tracking",
+    )
     args = ap.parse_args()
     cv2.setNumThreads(1)
     if args.batch:

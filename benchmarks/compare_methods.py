@@ -515,8 +515,12 @@ def main(argv: list[str] | None = None) -> Study:
     ap.add_argument("--no-paper", action="store_true", help="leave out the paper task")
     ap.add_argument("--robot", choices=["free", "ur5"], default="free")
     ap.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="processes")
-    ap.add_argument("--executor", choices=["local", "dask"], default="local",
-                    help="where the tasks run (vismem.executors); the rows are the same")
+    ap.add_argument(
+        "--executor",
+        choices=["local", "dask"],
+        default="local",
+        help="where the tasks run (vismem.executors); the rows are the same",
+    )
     ap.add_argument("--scheduler", default=None,
                     help="with --executor dask: tcp://HOST:PORT of a running scheduler "
                     "(default: a LocalCluster of --jobs workers)")  # fmt: skip

@@ -99,9 +99,7 @@ def test_colour_and_16_bit_inputs_equal_grey(photo):
         np.testing.assert_array_equal(f.descriptors, grey.descriptors)
 
 
-def test_sift_budget_keeps_the_points_and_descriptors_of_describing_everything(
-    photo, monkeypatch
-):
+def test_sift_budget_keeps_the_points_and_descriptors_of_describing_everything(photo, monkeypatch):
     """SIFT is told the budget (nfeatures) so that it describes only what is kept: the
     result must be the strongest points of describing every point, bit for bit."""
     import vismem.features as features

@@ -25,14 +25,17 @@ FIELDS = sorted(
 scalars = (
     st.none()
     | st.booleans()
-    | st.integers() | st.just(10**400)
+    | st.integers()
+    | st.just(10**400)
     | st.floats(allow_nan=True, allow_infinity=True)
     | st.text(max_size=8)
 )
 values = st.recursive(
     scalars,
-    lambda inner: st.lists(inner, max_size=4)
-    | st.dictionaries(st.sampled_from(FIELDS) | st.text(max_size=4), inner, max_size=4),
+    lambda inner: (
+        st.lists(inner, max_size=4)
+        | st.dictionaries(st.sampled_from(FIELDS) | st.text(max_size=4), inner, max_size=4)
+    ),
     max_leaves=12,
 )
 sections = st.dictionaries(

@@ -288,10 +288,12 @@ def test_tie_aware_recall_counts_an_exact_tie_as_found():
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
     from bench_retrieval import score, ties, wilson
 
-    votes = [np.array([3, 465, 465, 0]),  # exact tie of images 1 and 2 (strict: lowest id, 1)
-             np.array([0, 99, 2, 97]),  # near-tie
-             np.array([50, 10, 0, 0]),  # clear
-             np.array([40, 41, 0, 0])]  # near-tie
+    votes = [
+        np.array([3, 465, 465, 0]),  # exact tie of images 1 and 2 (strict: lowest id, 1)
+        np.array([0, 99, 2, 97]),  # near-tie
+        np.array([50, 10, 0, 0]),  # clear
+        np.array([40, 41, 0, 0]),
+    ]  # near-tie
     got = score(votes, [2, 3, 0, 1])
     assert got["recall1_image"] == 0.5  # query 0 (the tie) and query 1 missed
     assert got["recall1_image_tie_aware"] == 0.75  # the tie is found, the near-tie is not

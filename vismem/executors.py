@@ -233,7 +233,12 @@ class DaskExecutor(Executor):
             for task in it:
                 pending.append(
                     self.client.submit(
-                        _dask_call, fn, task, self._token, self.initializer, self.initargs,
+                        _dask_call,
+                        fn,
+                        task,
+                        self._token,
+                        self.initializer,
+                        self.initargs,
                         pure=False,
                     )
                 )

@@ -27,8 +27,7 @@ _OS_ADVICE = {
     errno.EFBIG: "file too large for the file system or for this shell's file-size limit "
     "(ulimit -f): raise the limit or choose another disk; nothing half-written was left behind",
     errno.EEXIST: "already exists: remove it or choose another name",
-    errno.ENOTDIR: "a part of this path is a file where a folder is expected: choose another "
-    "path",
+    errno.ENOTDIR: "a part of this path is a file where a folder is expected: choose another path",
     errno.EISDIR: "is a folder where a file is expected: move it away or choose another path",
     errno.ENOENT: "does not exist (it may have been removed while vismem ran)",
     errno.EMFILE: "too many open files: raise the limit (ulimit -n), or give build-graph fewer "

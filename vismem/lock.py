@@ -85,7 +85,7 @@ def remove_stale_temporaries(root: Path, checkpoints: bool = True) -> list[Path]
 
 
 def _holder(path: Path, offset: int | None = None) -> str:
-    """"pid N: its command line" of another process holding a lock on ``path`` (on the byte
+    """ "pid N: its command line" of another process holding a lock on ``path`` (on the byte
     ``offset``, when given) from the kernel's table (Linux), else "another process"."""
     with contextlib.suppress(OSError, ValueError, IndexError):
         st = path.stat()

@@ -57,7 +57,7 @@ def shown_key(key: str) -> str:
 
 
 def did_you_mean(name: str, known) -> str:
-    """" Did you mean 'x'?" for the closest known name, or ""."""
+    """ " Did you mean 'x'?" for the closest known name, or ""."""
     import difflib
 
     close = difflib.get_close_matches(name, list(known), n=1, cutoff=0.6)

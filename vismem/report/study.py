@@ -134,9 +134,7 @@ def section(st: Study, figs: list[Figure], figure_html) -> list[str]:
                 f"{ag.converged}/{ag.n}</td>",
                 *(_ratio_cell(f"ratio_{m}", ag.ratios[m]) for m in TABLE_RATIOS),
             ]
-            h.append(
-                f"<tr class='{cls}' data-method='{esc(ag.label)}'>" + "".join(cells) + "</tr>"
-            )
+            h.append(f"<tr class='{cls}' data-method='{esc(ag.label)}'>" + "".join(cells) + "</tr>")
         h.append("</tbody></table>")
     for b, sw in a.sweeps.items():
         ratios = ", ".join(f"N = {s['N']}: {format_ci(s['ratio'], 2)}" for s in sw)
