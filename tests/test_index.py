@@ -48,6 +48,19 @@ def paper_ws(tmp_path_factory):
     return ws
 
 
+def _indexed_copy(tmp_path, paper_ws, name: str, **index) -> Path:
+    """A copy of the paper workspace's base and features, indexed with these index keys."""
+    import shutil
+
+    ws = tmp_path / name
+    ws.mkdir()
+    for f in ("base.h5", "features.h5"):
+        shutil.copy(paper_ws / f, ws / f)
+    cfg = load_config(PAPER)
+    index_stage.run(cfg.replace("index", replace(cfg.index, **index)), ws)
+    return ws
+
+
 def test_top1_of_unseen_views_truly_overlaps(paper_ws):
     """50 seeded random views of the scene (not in the base; any yaw, tilt up to 10°, heights
     0.27–0.36 m, at least a quarter of the view on photos): the top-1 image shares
@@ -169,14 +182,7 @@ def test_other_descriptors_through_the_pipeline(tmp_path, paper_ws, kind):
 def test_compressed_index_through_the_stage(tmp_path, paper_ws):
     """ivf_sq8: index.h5 holds the FAISS codes and no descriptor array, and the loaded index
     votes for the image a query was taken from as the exact one does."""
-    import shutil
-
-    ws = tmp_path / "sq8"
-    ws.mkdir()
-    for f in ("base.h5", "features.h5"):
-        shutil.copy(paper_ws / f, ws / f)
-    cfg = load_config(PAPER)
-    index_stage.run(cfg.replace("index", replace(cfg.index, kind="ivf_sq8")), ws)
+    ws = _indexed_copy(tmp_path, paper_ws, "sq8", kind="ivf_sq8")
     loaded = index_stage.open_index(ws / "index.h5")
     exact = index_stage.open_index(paper_ws / "index.h5")
     assert loaded.votes.compressed and loaded.votes.descriptors.shape[0] == 0
@@ -193,14 +199,7 @@ def test_reranked_index_reads_its_floats_from_the_workspace_features(tmp_path, p
     """ivf_sq8 with index.rerank: open_index maps features.h5 beside index.h5 (nothing read
     until a query), a query reads its candidates' rows only and votes as exact search does;
     without that features.h5 the index is refused with a message naming it."""
-    import shutil
-
-    ws = tmp_path / "rerank"
-    ws.mkdir()
-    for f in ("base.h5", "features.h5"):
-        shutil.copy(paper_ws / f, ws / f)
-    cfg = load_config(PAPER)
-    index_stage.run(cfg.replace("index", replace(cfg.index, kind="ivf_sq8", rerank=4)), ws)
+    ws = _indexed_copy(tmp_path, paper_ws, "rerank", kind="ivf_sq8", rerank=4)
     loaded = index_stage.open_index(ws / "index.h5")
     exact = index_stage.open_index(paper_ws / "index.h5")
     rows = loaded.votes.floats
@@ -239,3 +238,34 @@ def test_loaded_exact_index_holds_the_descriptors_once(paper_ws):
     names, feats, _ = read_features(paper_ws / "features.h5")
     every = np.concatenate([feats[n].descriptors for n in names]).astype(np.float32)
     assert votes.descriptors.tobytes() == every.tobytes()
+
+
+def test_exact_index_larger_than_memory_is_searched_from_disk(tmp_path, paper_ws, monkeypatch):
+    """index.exact_on_disk: auto loads the paper base's descriptors (they fit); when they
+    exceed half the available memory, or with 'always', open_index leaves them in index.h5
+    and every query reads them block by block, with the rankings of the loaded index;
+    'always' on an index whose descriptors are chunked is refused, naming the key."""
+    import h5py
+
+    loaded = index_stage.open_index(paper_ws / "index.h5")
+    assert loaded.votes.on_disk is None and loaded.votes.descriptors.shape[0] == len(loaded.votes)
+    monkeypatch.setattr(index_stage, "available_memory", lambda: 1 << 20)
+    disk = index_stage.open_index(paper_ws / "index.h5")
+    rows = disk.votes.on_disk
+    assert rows is not None and rows.rows_read == 0 and disk.votes.descriptors.shape[0] == 0
+    names, feats, _ = read_features(paper_ws / "features.h5")
+    for k in (3, 11, 20):
+        q = feats[names[k]].descriptors[:300]
+        assert disk.votes.query(q) == loaded.votes.query(q)
+    assert rows.rows_read == 3 * len(loaded.votes)
+    monkeypatch.undo()
+
+    ws = _indexed_copy(tmp_path, paper_ws, "always", exact_on_disk="always")
+    assert index_stage.open_index(ws / "index.h5").votes.on_disk is not None
+    # the same artefact with its descriptors rewritten in chunks: cannot be read in place
+    with h5py.File(ws / "index.h5", "a") as f:
+        X = f["descriptors"][()]
+        del f["descriptors"]
+        f.create_dataset("descriptors", data=X, chunks=(1024, X.shape[1]))
+    with pytest.raises(BadInput, match="index.exact_on_disk"):
+        index_stage.open_index(ws / "index.h5")

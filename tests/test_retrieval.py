@@ -302,3 +302,77 @@ def test_tie_aware_recall_counts_an_exact_tie_as_found():
     assert ties(votes) == {"exact_ties": 1, "near_ties": 2}
     lo, hi = wilson(9, 10)
     assert abs(lo - 0.596) < 1e-3 and abs(hi - 0.982) < 1e-3
+
+
+# -- exact search over descriptors left on disk (a base larger than memory) ----------------
+
+
+def _index_file(path, X):
+    """``X`` as index.h5 stores it: one contiguous dataset, after odd bytes (no row aligned)."""
+    import h5py
+
+    from vismem.descriptor_rows import DescriptorRows
+
+    with h5py.File(path, "w") as f:
+        f.create_dataset("pad", data=np.zeros(5, np.uint8))
+        f.create_dataset("descriptors", data=X)
+    return DescriptorRows.from_hdf5(path, ["descriptors"], purpose="test")
+
+
+@pytest.mark.parametrize("binary", [False, True])
+def test_exact_search_on_disk_answers_as_in_memory(rng, tmp_path, binary):
+    """Block by block from the file (blocks of 37 rows, duplicates of one descriptor across
+    blocks, so that the k nearest tie) the distances, indices and votes are those of the
+    index with every descriptor in memory: FAISS's small-query and BLAS paths (5 and 60
+    queries), k above the base's size, a search again on the same file."""
+    if binary:
+        descs = [rng.integers(0, 256, (50, 32), dtype=np.uint8) for _ in range(7)]
+    else:
+        descs = _views(rng, n_images=7, per_image=50)
+    descs[4][:6] = descs[1][0]  # six copies of one descriptor, in another image and block
+    names = [f"im{i}" for i in range(len(descs))]
+    # one FAISS thread: two spin on every small block's search when a core is busy (25 ms)
+    cfg = IndexConfig(k_votes=5, threads=1)
+    memory = VoteIndex.build(descs, names, cfg)
+    X = np.concatenate(descs)
+    ids = np.repeat(np.arange(len(descs), dtype=np.int32), [len(d) for d in descs])
+    disk = VoteIndex.searched_on_disk(_index_file(tmp_path / "i.h5", X), ids, names, cfg)
+    disk.scan_rows = 37
+    assert disk.descriptors.shape == (0, X.shape[1]) and len(disk) == len(X)
+    for nq in (5, 60):
+        Q = X[rng.choice(len(X), nq, replace=False)].copy()
+        Q[0] = descs[1][0]
+        for k in (5, 9):
+            Dm, Im = memory.search(Q, k)
+            Dd, Id = disk.search(Q, k)
+            np.testing.assert_array_equal(Id, Im)
+            np.testing.assert_array_equal(Dd, Dm)
+            assert Dd.dtype == Dm.dtype
+        np.testing.assert_array_equal(disk.votes(Q), memory.votes(Q))
+    small = VoteIndex.searched_on_disk(_index_file(tmp_path / "s.h5", X[:3]), ids[:3], names, cfg)
+    Dm, Im = VoteIndex.build([X[:3]], ["im0"], cfg).search(X[:2], 5)
+    Dd, Id = small.search(X[:2], 5)
+    np.testing.assert_array_equal(Id, Im)  # −1 past the base's three descriptors
+    np.testing.assert_array_equal(Dd, Dm)
+    assert disk.on_disk.rows_read == 2 * 2 * len(X) + 2 * len(X)  # every search, every row
+
+
+def test_exact_search_on_disk_holds_a_block_not_the_base(rng, tmp_path):
+    """The numpy memory a search allocates (tracemalloc sees numpy's buffers) stays near one
+    block and the query's answers, far below the base's 3.8 MB of floats."""
+    import tracemalloc
+
+    descs = _views(rng, n_images=40, per_image=125)
+    X = np.concatenate(descs)
+    ids = np.repeat(np.arange(40, dtype=np.int32), [len(d) for d in descs])
+    names = [f"im{i:02d}" for i in range(40)]
+    disk = VoteIndex.searched_on_disk(_index_file(tmp_path / "i.h5", X), ids, names,
+                                      IndexConfig(threads=1))  # fmt: skip
+    disk.scan_rows = 256  # 128 kB blocks
+    q = descs[17][:100]
+    tracemalloc.start()
+    ranked = disk.query(q, top=1)
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    assert ranked[0][0] in (16, 17)
+    assert peak < X.nbytes / 8, (peak, X.nbytes)

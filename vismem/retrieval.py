@@ -35,16 +35,15 @@ rows are read, their pages released after each query.
 
 from __future__ import annotations
 
-import mmap
 import os
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Literal
 
 import faiss
 import numpy as np
 
+from vismem.descriptor_rows import DescriptorRows
 from vismem.errors import BadInput
 from vismem.options import option
 
@@ -99,6 +98,13 @@ class IndexConfig:
         min=0,
         max=64,
     )
+    exact_on_disk: Literal["auto", "always", "never"] = option(
+        "auto",
+        doc="exact: search index.h5's descriptors a block at a time from the file instead of "
+        "loading them (each query then reads the whole base, from the page cache when it fits "
+        "there); auto = when they exceed half the memory available as the index is opened. "
+        "The same votes either way",
+    )
     threads: int = option(
         0, doc="FAISS threads for search; 0 = every core (hnsw builds on one, reproducibly)", min=0
     )
@@ -110,106 +116,6 @@ COMPRESSED_KINDS = ("ivf_sq8",)
 #: below this many descriptors every kind searches exactly (an approximate structure would
 #: have too few points to train on)
 EXACT_BELOW = 1000
-
-
-class DescriptorRows:
-    """A base's float descriptors left on disk, in contiguous uncompressed arrays (one
-    segment an image, as features.h5 stores them), read row by row.
-
-    :meth:`take` maps the file, copies out only the rows asked for and releases their pages
-    (``MADV_DONTNEED``), so the resident set holds at most a block of them, never the floats;
-    ``rows_read`` counts the rows read so far.
-    """
-
-    #: rows read between two releases of the mapped pages (bounds the resident set a query
-    #: adds: ~70 MB)
-    block_rows = 1024
-
-    def __init__(self, path: Path, offsets, counts, dim: int):
-        self.path = Path(path)
-        self.dim = int(dim)
-        self.row_bytes = 4 * self.dim
-        self.offsets = np.asarray(offsets, np.int64)
-        #: global row of each segment's first row
-        self.starts = np.concatenate([[0], np.cumsum(np.asarray(counts, np.int64))])
-        self.rows_read = 0
-        self._file = None
-        self._map = None
-
-    def __len__(self) -> int:
-        return int(self.starts[-1])
-
-    @classmethod
-    def from_hdf5(cls, path: Path, datasets: list[str]) -> DescriptorRows:
-        """The rows of ``datasets`` (each an (n, D) float32 array of ``path``), end to end."""
-        import h5py
-
-        offsets, counts, dims = [], [], set()
-        with h5py.File(path, "r") as f:
-            for name in datasets:
-                ds = f[name]
-                n = ds.shape[0] if ds.ndim == 2 else -1
-                if n and (ds.ndim != 2 or ds.dtype != np.dtype("<f4") or ds.chunks is not None):
-                    raise BadInput(
-                        f"{path}: {name} is not a contiguous, uncompressed (n, D) float32 "
-                        "array, so its rows cannot be read in place for index.rerank: remake "
-                        "the features with this vismem (vismem build-graph), or set "
-                        "index.rerank to 0."
-                    )
-                off = ds.id.get_offset() if n else None
-                if n and off is None:
-                    raise BadInput(f"{path}: {name} has no data on disk (index.rerank).")
-                offsets.append(off or 0)
-                counts.append(n)
-                if n:
-                    dims.add(ds.shape[1])
-        if len(dims) > 1:
-            raise BadInput(f"{path}: descriptors of different sizes {sorted(dims)}.")
-        return cls(path, offsets, counts, dims.pop() if dims else 128)
-
-    def _open(self) -> mmap.mmap:
-        if self._map is None:
-            self._file = open(self.path, "rb")  # noqa: SIM115 (kept open with the map)
-            self._map = mmap.mmap(self._file.fileno(), 0, access=mmap.ACCESS_READ)
-            # candidates are scattered: no read-around of neighbouring pages on a cold cache
-            self._map.madvise(mmap.MADV_RANDOM)
-        return self._map
-
-    def take(self, rows: np.ndarray) -> np.ndarray:
-        """(len(rows), D) float32: the descriptors of these global rows."""
-        rows = np.asarray(rows, np.int64).ravel()
-        if rows.size and (rows.min() < 0 or rows.max() >= len(self)):
-            raise IndexError("descriptor row out of range")
-        uniq, back = np.unique(rows, return_inverse=True)  # in file order, each row once
-        seg = np.searchsorted(self.starts, uniq, side="right") - 1
-        at = self.offsets[seg] + (uniq - self.starts[seg]) * self.row_bytes
-        mm = self._open()
-        # one byte-strided view of whole rows: rows start at any byte (HDF5 aligns nothing)
-        view = np.ndarray((len(mm) - self.row_bytes + 1,), np.dtype((np.void, self.row_bytes)),
-                          buffer=mm, strides=(1,))  # fmt: skip
-        got = np.empty(len(uniq), view.dtype)
-        # a block of rows at a time, its pages released after it: a fault maps the cached
-        # pages around it too (the kernel's fault-around, up to 64 kB a fault, whatever
-        # MADV_RANDOM says), so the mapped set grows by up to 68 kB a row until released
-        for s in range(0, len(uniq), self.block_rows):
-            got[s : s + self.block_rows] = view[at[s : s + self.block_rows]]
-            self._release()
-        del view
-        self.rows_read += len(uniq)
-        return got.view("<f4").reshape(-1, self.dim)[back].astype(np.float32, copy=False)
-
-    def _release(self) -> None:
-        """Drop the mapped pages from the resident set (the OS page cache may keep them): what
-        a query touched is not held after it. The whole mapping, not the rows' span: a fault
-        also maps the cached pages around it (the kernel's fault-around), and the walk over
-        unmapped page tables costs next to nothing."""
-        self._map.madvise(mmap.MADV_DONTNEED)
-
-    def close(self) -> None:
-        if self._map is not None:
-            self._map.close()
-            self._file.close()
-            self._map = self._file = None
 
 
 def set_threads(n: int) -> None:
@@ -232,6 +138,12 @@ class VoteIndex:
     _index: object = None
     #: the float descriptors on disk, for ``cfg.rerank`` of a compressed kind
     floats: DescriptorRows | None = None
+    #: an exact index's descriptors left on disk (``cfg.exact_on_disk``), searched a block at
+    #: a time; ``descriptors`` is then (0, D)
+    on_disk: DescriptorRows | None = None
+
+    #: rows an on-disk exact search reads and searches at once (32 MB of SIFT)
+    scan_rows = 1 << 16
 
     @property
     def is_binary(self) -> bool:
@@ -393,6 +305,8 @@ class VoteIndex:
             )
         if Q.shape[0] == 0 or len(self) == 0:
             return np.zeros((Q.shape[0], k), np.float32), np.full((Q.shape[0], k), -1, np.int64)
+        if self.on_disk is not None:
+            return self._search_on_disk(Q, k)
         if self._index is None:
             self._index = self._make_index()
         set_threads(self.cfg.threads)
@@ -400,6 +314,34 @@ class VoteIndex:
             return self._index.search(Q, k)
         _, I = self._index.search(Q, k * self.cfg.rerank)
         return self._rerank(Q, I, k)
+
+    def _search_on_disk(self, Q: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`search` of an exact index over its descriptors on disk: FAISS's flat search
+        on each block, the k nearest kept across blocks. FAISS keeps the lowest index among
+        equal distances, so does the merge (stable, earlier blocks first): the answer is the
+        one the index would give with every descriptor in memory."""
+        rows = self.on_disk
+        if len(rows) != len(self) or rows.dim != self.dim:
+            raise BadInput(f"{rows.path}: its descriptors do not match the index's image ids.")
+        flat = (
+            faiss.IndexBinaryFlat(self.dim * 8) if self.is_binary else faiss.IndexFlatL2(self.dim)
+        )
+        D = np.full((Q.shape[0], k), np.inf)
+        I = np.full((Q.shape[0], k), -1, np.int64)
+        set_threads(self.cfg.threads)
+        for start, X in rows.blocks(self.scan_rows):
+            flat.reset()
+            flat.add(X)
+            Db, Ib = flat.search(Q, k)
+            found = Ib >= 0
+            D2 = np.concatenate([D, np.where(found, Db, np.inf)], axis=1)
+            I2 = np.concatenate([I, np.where(found, Ib + start, -1)], axis=1)
+            order = np.argsort(D2, axis=1, kind="stable")[:, :k]
+            D, I = np.take_along_axis(D2, order, 1), np.take_along_axis(I2, order, 1)
+        # FAISS's own "none" distance where fewer than k descriptors exist
+        if self.is_binary:
+            return np.where(I >= 0, D, np.iinfo(np.int32).max).astype(np.int32), I
+        return np.where(I >= 0, D, np.finfo(np.float32).max).astype(np.float32), I
 
     @property
     def reranks(self) -> bool:
@@ -526,6 +468,20 @@ class VoteIndex:
             X = np.zeros((0, d), np.uint8 if descriptors.dtype == np.uint8 else np.float32)
         out = cls._checked(X, ids, names, cfg)
         out._index = index  # holds the memory X views
+        return out
+
+    @classmethod
+    def searched_on_disk(
+        cls, rows: DescriptorRows, image_ids: np.ndarray, names: list[str], cfg: IndexConfig
+    ) -> VoteIndex:
+        """An exact index whose descriptors stay on disk (``rows``; nothing read yet), searched
+        a block at a time: a base larger than memory."""
+        ids = np.asarray(image_ids, np.int32)
+        if ids.shape[0] != len(rows):
+            raise BadInput("the index's image ids do not match its descriptors.")
+        dtype = np.uint8 if rows.dtype == np.uint8 else np.float32
+        out = cls._checked(np.zeros((0, rows.dim), dtype), ids, names, cfg)
+        out.on_disk = rows
         return out
 
     @classmethod

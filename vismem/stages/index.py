@@ -12,6 +12,7 @@ answers ``vismem index --query`` without touching the workspace.
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -148,7 +149,11 @@ def open_index(path: Path) -> RetrievalIndex:
         fcfg = from_mapping(FeatureConfig, plain.get("features", {}), "features")
         icfg = from_mapping(IndexConfig, plain.get("index", {}), "index")
         ids = f["image_ids"][()]
-        if "faiss_index" not in f and VoteIndex.searches_exactly(icfg, len(ids)):
+        exact = "faiss_index" not in f and VoteIndex.searches_exactly(icfg, len(ids))
+        on_disk = _exact_on_disk(path, f["descriptors"], icfg) if exact else None
+        if on_disk is not None:
+            votes = VoteIndex.searched_on_disk(on_disk, ids, names, icfg)
+        elif exact:
             # straight into FAISS's storage: the base's descriptors are in memory once
             votes = VoteIndex.read_exact(f["descriptors"], ids, names, icfg)
         else:
@@ -157,6 +162,40 @@ def open_index(path: Path) -> RetrievalIndex:
     if votes.reranks:
         votes.floats = _float_rows(Path(path), votes)
     return RetrievalIndex(votes, fcfg)
+
+
+def _exact_on_disk(path: Path, X, cfg: IndexConfig) -> DescriptorRows | None:
+    """index.h5's descriptors to search in place (``index.exact_on_disk``), or None to load
+    them."""
+    nbytes = X.size * X.dtype.itemsize
+    if cfg.exact_on_disk == "never" or nbytes == 0:
+        return None
+    if cfg.exact_on_disk == "auto" and nbytes <= available_memory() // 2:
+        return None
+    try:
+        return DescriptorRows.from_hdf5(path, ["descriptors"], purpose="index.exact_on_disk")
+    except BadInput:
+        if cfg.exact_on_disk == "always":
+            raise
+        logger.warning(
+            "%s: its descriptors (%.1f GB) exceed half the available memory but are not stored "
+            "contiguously, so they are loaded; remake the index with this vismem to search "
+            "them from disk", path, nbytes / 1e9,
+        )  # fmt: skip
+        return None
+
+
+def available_memory() -> int:
+    """Bytes of memory available to a new allocation without swapping (Linux's
+    MemAvailable; elsewhere the physical memory)."""
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
 
 
 def _float_rows(path: Path, votes: VoteIndex) -> DescriptorRows:
