@@ -1,7 +1,9 @@
 """Retrieval at 10⁵, 10⁶ and 10⁷ base descriptors (issue 13): query latency of a
 1000-descriptor query, recall@1 of the voted image against exact search, build time and
 resident memory, for exact, IVF, HNSW and IVF-SQ8 (vismem's ``VoteIndex`` kinds ``ivf``,
-``hnsw``, ``ivf_sq8``) and FAISS's IVF-PQ.
+``hnsw``, ``ivf_sq8``) and FAISS's IVF-PQ; and, under 10⁷, the exact index searched from its
+file a block at a time (``exact_disk``: ``index.exact_on_disk``, for a base larger than
+memory) against the loaded one, query by query in alternation.
 
 Descriptors: real RootSIFT descriptors of a rendered base (the tiled photo scene of
 ``bench_graph_index.py``, ``--images`` views, or the features.h5 given by ``--features``),
@@ -348,6 +350,69 @@ def exact_answers(base: Base, Q: np.ndarray, args) -> tuple[np.ndarray, float]:
     return Ie, s
 
 
+def exact_on_disk(base: Base, queries, exact_votes, tie_counts, args, tmp: Path) -> dict:
+    """The exact index searched from its file a block at a time (``index.exact_on_disk``)
+    against the same index in memory, query by query in alternation (warm page cache), then
+    with the file evicted before each query (cold); resident = the largest growth of the
+    resident set during a query; the answers must be those of the index in memory."""
+    from vismem.descriptor_rows import DescriptorRows
+    from vismem.retrieval import IndexConfig, VoteIndex
+
+    path = tmp / "index_descriptors.h5"
+    t = time.perf_counter()
+    write_floats(base, path)
+    write_s = time.perf_counter() - t
+    names = [str(i) for i in range(base.n_images)]
+    cfg = IndexConfig(threads=args.threads)
+    rows = DescriptorRows.from_hdf5(path, ["descriptors"])
+    disk = VoteIndex.searched_on_disk(rows, base.ids, names, cfg)
+    memory = VoteIndex.from_arrays({"descriptors": base.X, "image_ids": base.ids}, names, cfg)
+    timed = queries[:5]
+    lat_disk, lat_mem, tops, same, grown = [], [], [], True, 0.0
+    for q in timed:
+        q = np.ascontiguousarray(q, np.float32)
+        t = time.perf_counter()
+        _, Im = memory.search(q, K)
+        lat_mem.append((time.perf_counter() - t) * 1e3)
+        gc.collect()
+        trim()
+        with PeakRSS() as peak:
+            t = time.perf_counter()
+            _, Id = disk.search(q, K)
+            lat_disk.append((time.perf_counter() - t) * 1e3)
+        grown = max(grown, peak.peak - peak.start)
+        same = same and np.array_equal(Id, Im)
+        tops.append(top_image(Id, base.ids, base.n_images))
+    cold = []
+    for q in timed[:3]:
+        evict(path)
+        t = time.perf_counter()
+        disk.search(np.ascontiguousarray(q, np.float32), K)
+        cold.append((time.perf_counter() - t) * 1e3)
+    path.unlink()
+    ratio = np.asarray(lat_disk) / np.asarray(lat_mem)
+    print(base.n, f"exact on disk {np.median(lat_disk):.1f} ms ({np.median(ratio):.2f}× in "
+          f"memory), cold {np.median(cold):.0f} ms, identical {same}", flush=True)  # fmt: skip
+    return {
+        "size": base.n, "index": "exact_disk", "build_s": write_s,
+        "query_ms": float(np.median(lat_disk)), "query_ms_all": lat_disk,
+        "in_memory_query_ms_all": lat_mem,
+        "over_in_memory": {"min": float(ratio.min()), "median": float(np.median(ratio)),
+                           "max": float(ratio.max())},
+        "query_ms_cold": float(np.median(cold)), "query_ms_cold_all": cold,
+        "identical_to_in_memory": bool(same), **score(exact_votes[: len(timed)], tops),
+        **tie_counts, "recall1_descriptor": 1.0 if same else float("nan"),
+        "queries": len(timed), "resident_mb": grown,
+        "note": f"vismem VoteIndex, index.exact_on_disk (blocks of {disk.scan_rows} rows, "
+        f"{rows.nbytes / 2**20:.0f} MB read a query): {np.median(ratio):.2f}× (min "
+        f"{ratio.min():.2f}, max {ratio.max():.2f}) the loaded exact index's "
+        f"{np.median(lat_mem):.0f} ms in alternation on {args.threads or 'every'} thread(s), "
+        + ("the same answers" if same else "**answers differ from the loaded index**")
+        + f"; over the first {len(timed)} queries; build s = writing the file; resident = the "
+        "largest growth during a query",
+    }  # fmt: skip
+
+
 def bench_size(base: Base, queries, args, tmp: Path) -> list[dict]:
     import faiss
 
@@ -372,7 +437,7 @@ def bench_size(base: Base, queries, args, tmp: Path) -> list[dict]:
              f"; time of all {len(queries)} queries / {len(queries)}"}]  # fmt: skip
     print(n, "exact ties / near-ties", tie_counts, flush=True)
     print(n, "exact", f"{rows[-1]['query_ms']:.1f} ms", flush=True)
-    kinds = ["ivf_sq8", "ivfpq"] if big else ["ivf", "hnsw", "ivf_sq8", "ivfpq"]
+    kinds = ["ivf_sq8", "ivfpq"] if big else ["ivf", "hnsw", "ivf_sq8", "ivfpq", "exact_disk"]
     if big:
         for kind in ("ivf", "hnsw"):
             gib = n * d * 4 / 2**30
@@ -384,6 +449,9 @@ def bench_size(base: Base, queries, args, tmp: Path) -> list[dict]:
         if kind == "hnsw" and n > args.hnsw_max:
             rows.append({"size": n, "index": kind, "note": f"not measured: above --hnsw-max "
                          f"{args.hnsw_max:.0e}"})  # fmt: skip
+            continue
+        if kind == "exact_disk":
+            rows.append(exact_on_disk(base, queries, exact_votes, tie_counts, args, tmp))
             continue
         gc.collect()
         trim()
@@ -507,7 +575,9 @@ def report(a, sizes, rows, notes, load0) -> None:
     targets = []
     for n in sizes:
         goal = TARGET_MS.get(n)
-        sub = [r for r in rows if r["size"] == n and "query_ms" in r and r["index"] != "exact"]
+        # exact search (in memory or on disk) is the reference, not a candidate
+        sub = [r for r in rows if r["size"] == n and "query_ms" in r
+               and not r["index"].startswith("exact")]  # fmt: skip
         ok = [r for r in sub if r["recall1_image"] >= 0.95 and (goal is None or
               r["query_ms"] <= goal) and (n < 10_000_000 or r["resident_mb"] <= 2048)]  # fmt: skip
         # met: the fastest row that meets it; missed: the row nearest to it (best recall,
@@ -619,7 +689,7 @@ def main() -> int:
     ap.add_argument(
         "--kinds",
         default="",
-        help="comma-separated kinds to measure (ivf, hnsw, ivf_sq8, ivfpq; exact "
+        help="comma-separated kinds to measure (ivf, hnsw, ivf_sq8, ivfpq, exact_disk; exact "
         "always runs, as the recall's reference); default: all of the size's",
     )
     ap.add_argument("--keep-rows", action="store_true",

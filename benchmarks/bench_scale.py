@@ -28,8 +28,12 @@ Target: exponent ≤ 1.1 for build-graph with ``--pairs retrieval``.
 
 Run: ``.venv/bin/python benchmarks/bench_scale.py [--sizes 100,400,1600] [--big]
 [--jobs N] [--expand]``. Writes the ``scaling`` section of benchmarks/results.json and
-docs/BENCHMARKS-scale.md. The default sizes take about 15–25 minutes on 2 cores; ``--big``
-adds 6400 images (retrieval only, no edge check; about as long again, or more).
+docs/BENCHMARKS-scale.md (``scaling_distinct``, docs/BENCHMARKS-scale-distinct.md with
+``--scene distinct``); a run whose largest base is under 1600 images (``make bench``'s bounded
+run: 100 and 400) writes ``scaling_upto400`` and docs/BENCHMARKS-scale-upto400.md instead, so
+that it never replaces the full grid's figures. The default sizes take about 15–25 minutes
+on 2 cores; ``--big`` adds 6400 images (retrieval only, no edge check; about as long again, or
+more).
 """
 
 from __future__ import annotations
@@ -280,6 +284,23 @@ def fit_exponent(ns, ys) -> float | None:
     return float(np.polyfit(x, y, 1)[0])
 
 
+#: a run up to this many images is the issue's grid; a smaller one (``make bench``'s bounded
+#: run) has its own section and page, so that it never replaces the full grid's figures
+FULL_GRID = 1600
+
+
+def section_of(scene: str, sizes: list[int], big: bool) -> tuple[str, str]:
+    """The results.json section and the docs page (stem) of a run of these sizes: the full
+    grid's ``scaling[_distinct]`` / ``BENCHMARKS-scale[-distinct]``, or with ``_upto{N}``
+    for a run whose largest base is N < 1600 (an exponent is fitted within one run only)."""
+    top = 6400 if big else max(sizes, default=FULL_GRID)
+    section = "scaling" if scene == "tiled" else f"scaling_{scene}"
+    stem = "BENCHMARKS-scale" + ("" if scene == "tiled" else f"-{scene}")
+    if top < FULL_GRID:
+        section, stem = f"{section}_upto{top}", f"{stem}-upto{top}"
+    return section, stem
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--sizes", default="100,400,1600")
@@ -315,9 +336,9 @@ def main() -> int:
                     "from the rows in results.json (--sizes: the sizes the run meant to "
                     "measure)")  # fmt: skip
     a, _ = ap.parse_known_args()
-    a.section = "scaling" if a.scene == "tiled" else f"scaling_{a.scene}"
+    a.section, stem = section_of(a.scene, [int(x) for x in a.sizes.split(",") if x], a.big)
     if a.out is None:
-        a.out = OUT_MD if a.scene == "tiled" else OUT_MD.with_name(f"BENCHMARKS-scale-{a.scene}.md")
+        a.out = OUT_MD.with_name(f"{stem}.md")
     if a.report_only:
         section = json.loads(results.RESULTS.read_text())[a.section]
         rows = section["rows"]

@@ -2,15 +2,17 @@
 issue-13 ones also their section of benchmarks/results.json, whose targets are then
 summarised in docs/BENCHMARKS.md.
 
-``make bench`` (no flag) is the bounded run, under an hour on 2 quiet cores by the sum of its
-parts' times (not timed end to end since 20 Dec): the quick graph/index figures, the COLMAP
-comparison, scaling at 100 and 400 images (17 min: the 100-image base also builds the
-expansion's graph and the exhaustive one, ~5 min each), the same on the distinct scene with
-the expansion at 400 too (11 min), retrieval at 10⁵ and 10⁶ descriptors, a Dask worker lost
-mid-run (20 s). ``make bench ARGS=--full`` adds the 1600-image scaling runs with their edge
-check (on the distinct scene with the expansion too), retrieval at 10⁷, the full
-graph/index run and the servo batch (about 2 hours more); ``--big`` also the 6400-image base
-(retrieval only, 40 min). The figures are machine- and load-dependent: run on a quiet
+``make bench`` (no flag) is the bounded run: the quick graph/index figures, the COLMAP
+comparison, scaling at 100 and 400 images (the 100-image base also builds the expansion's
+graph and the exhaustive one), the same on the distinct scene with the expansion at 400 too,
+retrieval at 10⁵ and 10⁶ descriptors, the 20-task batch of the three methods, a Dask worker
+lost mid-run. From a fresh clone on 21 Dec it took 33.5 min, the virtual environment
+included (scaling 8 and 9 min, retrieval 11 min). Its scaling runs have their own sections
+(``scaling_upto400``, ``scaling_distinct_upto400``) and pages, so that they never replace the
+full grid's. ``make bench ARGS=--full`` adds the 1600-image scaling runs with their edge check
+(on the distinct scene with the expansion too), retrieval at 10⁷, the full graph/index run and
+the servo batch (about 2 hours more); ``--big`` also the 6400-image base (retrieval only,
+40 min). The figures are machine- and load-dependent: run on a quiet
 machine, and compare as ratios within one run.
 """
 
