@@ -323,16 +323,18 @@ class VoteIndex:
         rows = self.on_disk
         if len(rows) != len(self) or rows.dim != self.dim:
             raise BadInput(f"{rows.path}: its descriptors do not match the index's image ids.")
-        flat = (
-            faiss.IndexBinaryFlat(self.dim * 8) if self.is_binary else faiss.IndexFlatL2(self.dim)
-        )
+        binary = faiss.IndexBinaryFlat(self.dim * 8) if self.is_binary else None
         D = np.full((Q.shape[0], k), np.inf)
         I = np.full((Q.shape[0], k), -1, np.int64)
         set_threads(self.cfg.threads)
         for start, X in rows.blocks(self.scan_rows):
-            flat.reset()
-            flat.add(X)
-            Db, Ib = flat.search(Q, k)
+            if binary is None:
+                # IndexFlatL2.search's own routine, on the block in place (no copy into FAISS)
+                Db, Ib = faiss.knn(Q, X, k)
+            else:
+                binary.reset()
+                binary.add(X)
+                Db, Ib = binary.search(Q, k)
             found = Ib >= 0
             D2 = np.concatenate([D, np.where(found, Db, np.inf)], axis=1)
             I2 = np.concatenate([I, np.where(found, Ib + start, -1)], axis=1)
