@@ -481,8 +481,7 @@ class VoteIndex:
         ids = np.asarray(image_ids, np.int32)
         if ids.shape[0] != len(rows):
             raise BadInput("the index's image ids do not match its descriptors.")
-        dtype = np.uint8 if rows.dtype == np.uint8 else np.float32
-        out = cls._checked(np.zeros((0, rows.dim), dtype), ids, names, cfg)
+        out = cls._checked(np.zeros((0, rows.dim), rows.dtype), ids, names, cfg)
         out.on_disk = rows
         return out
 
